@@ -1,6 +1,6 @@
 """Benchmark: our inverse solve against scipy's SLSQP on the same edits of a control space.
 
-    python benchmarks/bench_inverse.py SPACE.npz [--problems 300]
+    python benchmarks/bench_inverse.py SPACE.npz [--problems 300] [--repeats 3]
 
 Each problem starts at a library material, sets one attribute to its current value +-0.2 (clipped
 to [0.05, 0.95]) and holds two others. Both solvers minimise the same objective over the same hull;
@@ -40,18 +40,25 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("space", type=Path)
     parser.add_argument("--problems", type=int, default=300)
+    parser.add_argument("--repeats", type=int, default=3, help="time each edit as the best of this many runs")
     args = parser.parse_args()
+    if args.problems < 1 or args.repeats < 1:
+        parser.error("--problems and --repeats must be at least 1")
     space = ControlSpace.load(args.space)
     cases = list(problems(space, args.problems))
-    # Each solver runs its own loop: interleaving them lets one's BLAS threads slow the other down.
+    # Each solver runs its own loops: interleaving them lets one's BLAS threads slow the other down.
+    # Each edit is timed as the best of --repeats runs (as timeit does), which keeps a busy machine's
+    # pauses out of both solvers' figures; the solves themselves are deterministic.
     results = {}
     for name, solver in (("ours", solve), ("slsqp", solve_slsqp)):
-        times, found = [], []
-        for x0, targets, hold in cases:
-            t = time.perf_counter()
-            found.append(solver(space.stacked, space.hull, x0, targets, hold))
-            times.append(time.perf_counter() - t)
-        results[name] = (np.array(times), found)
+        times = np.full(len(cases), np.inf)
+        for _ in range(args.repeats):
+            found = []
+            for i, (x0, targets, hold) in enumerate(cases):
+                t = time.perf_counter()
+                found.append(solver(space.stacked, space.hull, x0, targets, hold))
+                times[i] = min(times[i], time.perf_counter() - t)
+        results[name] = (times, found)
     t_ours, ours = results["ours"]
     t_theirs, theirs = results["slsqp"]
     f_ours = np.array([objective(space.stacked, r.x, c[0], c[1], c[2]) for r, c in zip(ours, cases)])

@@ -8,7 +8,8 @@ materials, optionally holding other attributes near their values at ``x0``.
 The solver is a Levenberg-Marquardt iteration on the attribute residuals in its minimum-norm form
 (each step is the smallest move that fixes the linearised residuals, so the path stays near ``x0``),
 with the hull handled as an active set: a step is cut where it meets a facet, and later steps slide
-along the facets they touch instead of stopping there. The paper's own editor stopped at the
+along the facets they touch instead of stopping there. A step that raises the cost is first cut
+back along its line, then the damping rises. The paper's own editor stopped at the
 boundary; ``slide=False`` does that. :func:`solve_slsqp` solves the same problem with scipy's SLSQP,
 as the authors' editor did, for comparison.
 """
@@ -42,21 +43,26 @@ class StackedFunctionals:
         arrays = functionals.to_arrays()
         self.attributes = tuple(functionals.attributes_)
         weights = arrays["weights"]
-        self._valid = ~np.isnan(weights)  # (m, k): padding of attributes with fewer centres
-        self._centers = np.nan_to_num(arrays["centers"])  # (m, k, d)
+        centers = np.nan_to_num(arrays["centers"])  # (m, k, d); NaN rows pad attributes with fewer centres
+        normalize = arrays["normalize"].astype(np.float64)[:, None]
+        scale = 1.0 / (arrays["hi"] - arrays["lo"])
+        self._centers = centers
+        self._sq_norms = np.einsum("mkd,mkd->mk", centers, centers)
+        self._valid = (~np.isnan(weights)).astype(np.float64)
         self._weights = np.nan_to_num(weights)
         self._beta = arrays["beta"][:, None]
-        self._normalize = arrays["normalize"].astype(bool)
-        self._intercept = arrays["intercept"]
-        self._scale = 1.0 / (arrays["hi"] - arrays["lo"])
-        self._lo = arrays["lo"]
+        self._normalized = normalize  # 1.0 for normalised activations, 0.0 for plain Gaussians
+        self._offset = arrays["intercept"] - arrays["lo"]
+        self._scale = scale
+        self._gradient_scale = 2.0 * arrays["beta"][:, None] * scale[:, None]
 
     def subset(self, rows) -> "StackedFunctionals":
         """The same evaluator restricted to the attributes ``rows`` (indices), sliced once."""
         sub = object.__new__(StackedFunctionals)
         sub.attributes = tuple(self.attributes[i] for i in rows)
-        for name in ("_valid", "_centers", "_weights", "_beta", "_normalize", "_intercept", "_scale", "_lo"):
-            setattr(sub, name, getattr(self, name)[rows])
+        for name, value in vars(self).items():
+            if name.startswith("_"):
+                setattr(sub, name, value[rows])
         return sub
 
     def index(self, attribute: str) -> int:
@@ -72,20 +78,19 @@ class StackedFunctionals:
         """
         if rows is not None:
             return self.subset(rows).values_and_jacobian(x)
-        centers, beta, normalize = self._centers, self._beta, self._normalize[:, None]
-        diff = x - centers  # (m, k, d)
-        logits = -beta * np.einsum("mkd,mkd->mk", diff, diff)
-        # Subtracting each row's maximum keeps the normalised form finite far from every centre.
-        logits -= np.where(normalize, logits.max(axis=1, keepdims=True), 0.0)
+        centers, normalized = self._centers, self._normalized
+        m, k, d = centers.shape
+        # -beta ||x - c||^2, expanded so the centres enter through one matrix-vector product.
+        logits = self._beta * (2.0 * (centers.reshape(-1, d) @ x).reshape(m, k) - self._sq_norms - x @ x)
+        # Subtracting each normalised row's maximum keeps it finite far from every centre.
+        logits -= normalized * logits.max(axis=1, keepdims=True)
         g = np.exp(logits) * self._valid
-        h = np.where(normalize, g / g.sum(axis=1, keepdims=True), g)
-        wh = h * self._weights  # (m, k)
-        wh_sum = wh.sum(axis=1, keepdims=True)
-        # d h_i / dx = 2 beta h_i (c_i - cbar) (normalised) or -2 beta g_i (x - c_i) (plain).
-        wc = np.einsum("mk,mkd->md", wh, centers)
-        other = np.where(normalize, np.einsum("mk,mkd->md", h, centers), x)
-        values = (wh_sum[:, 0] + self._intercept - self._lo) * self._scale
-        return values, (2.0 * beta * self._scale[:, None]) * (wc - wh_sum * other)
+        h = g / (normalized * g.sum(axis=1, keepdims=True) + (1.0 - normalized))
+        s = np.einsum("mk,mk->m", h, self._weights)
+        # Gradient: normalised 2 beta sum_i (w_i - s) h_i c_i; plain 2 beta (sum_i w_i g_i c_i - s x).
+        gradient = np.einsum("mk,mkd->md", h * (self._weights - normalized * s[:, None]), centers)
+        gradient -= ((1.0 - normalized) * s[:, None]) * x
+        return (s + self._offset) * self._scale, self._gradient_scale * gradient
 
 
 @dataclass(frozen=True)
@@ -124,8 +129,13 @@ class _DampedGaussNewton:
         """The unconstrained minimiser ``-(J'J + damping I)^-1 J'r``."""
         return -self.V @ (self.Vg / (self.w + damping))
 
+    def whitening(self, damping: float) -> np.ndarray:
+        """``R^-1 = V diag(1 / sqrt(w + damping))``, where ``J'J + damping I = R'R``."""
+        return self.V / np.sqrt(self.w + damping)
+
     def constrained_step(self, damping: float, G: np.ndarray, slack: np.ndarray):
-        """The minimiser subject to ``G d <= slack``, or None when the constraints admit no step.
+        """The minimiser subject to ``G d <= slack``, with a mask of the rows it holds with equality
+        (positive multipliers); (None, None) when the constraints admit no step.
 
         With ``H = J'J + damping I = R'R`` (``R = diag(sqrt(w + damping)) V'``) and
         ``z = R d + R^-T J'r`` the problem becomes a least-distance problem, min ||z|| subject to
@@ -134,7 +144,7 @@ class _DampedGaussNewton:
         near the current point.
         """
         free = self.free_step(damping)
-        R_inv = self.V / np.sqrt(self.w + damping)  # V diag(1/sqrt(w + damping))
+        R_inv = self.whitening(damping)
         E = -G @ R_inv
         f = G @ free - slack
         n = len(free)
@@ -144,32 +154,55 @@ class _DampedGaussNewton:
         u, _ = nnls(M, target, maxiter=50 * len(f))
         residual = M @ u - target
         if abs(residual[-1]) < 1e-12:
-            return None
+            return None, None
         z = -residual[:n] / residual[-1]
-        return R_inv @ z + free
+        return R_inv @ z + free, u > 0.0
+
+    def equality_step(self, damping: float, G: np.ndarray, slack: np.ndarray):
+        """The minimiser subject to ``G d = slack``, or None when a multiplier is negative (so it is
+        not the minimiser subject to ``G d <= slack``) or the rows are dependent.
+        """
+        R_inv = self.whitening(damping)
+        GH = (G @ R_inv) @ R_inv.T  # G H^-1
+        try:
+            multipliers = np.linalg.solve(GH @ G.T, G @ self.free_step(damping) - slack)
+        except np.linalg.LinAlgError:
+            return None
+        if np.any(multipliers < 0.0):
+            return None
+        return self.free_step(damping) - GH.T @ multipliers
 
 
-def _step_in_hull(model: _DampedGaussNewton, damping: float, A: np.ndarray, slack: np.ndarray) -> np.ndarray:
-    """The constrained step from a point with facet slacks ``slack``, adding facets as the step meets them.
+def _step_in_hull(model: _DampedGaussNewton, damping: float, A: np.ndarray, slack: np.ndarray,
+                  guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The constrained step from a point with facet slacks ``slack``, and the facets it holds (indices).
 
-    The QP starts with the facets the point lies on and those the unconstrained step would cross;
-    any facet a constrained step still crosses joins and the QP is solved again (a few rounds at most),
-    so the QP sees only a fraction of the hull's facets.
+    ``guess`` are the facets the previous step held. Sliding along a face, this step usually holds
+    the same ones, and then one small linear solve gives it: the step that holds them is the QP's
+    solution when its multipliers are non-negative and it crosses no other facet (the KKT
+    conditions). Otherwise the QP starts with the facets the point lies on and those the
+    unconstrained step would cross; any facet a constrained step still crosses joins and the QP is
+    solved again (a few rounds at most), so the QP sees only a fraction of the hull's facets.
     """
+    if len(guess):
+        step = model.equality_step(damping, A[guess], slack[guess])
+        if step is not None and np.all(A @ step <= slack + 1e-12):
+            return step, guess
     free = model.free_step(damping)
     near = (slack < 1e-7) | (A @ free > slack)
     step = free
+    none = np.empty(0, dtype=int)
     for _ in range(12):
         if not near.any():
-            return step
-        step = model.constrained_step(damping, A[near], slack[near])
+            return step, none
+        step, held = model.constrained_step(damping, A[near], slack[near])
         if step is None:
-            return np.zeros_like(free)
+            return np.zeros_like(free), none
         crossing = ~near & (A @ step > slack)
         if not crossing.any():
-            return step
+            return step, np.flatnonzero(near)[held]
         near |= crossing
-    return np.zeros_like(free)
+    return np.zeros_like(free), none
 
 
 def solve(
@@ -199,13 +232,14 @@ def solve(
     x = x0.copy()
     values, r, J = residual(x)
     cost = r @ r
-    damping = 1e-4
+    damping = 1e-3
     it = 0
     model = _DampedGaussNewton(J, r)
+    held = np.empty(0, dtype=int)  # the facets the last step held
     for it in range(1, max_iter + 1):
         slack = np.maximum(b - A @ x, 0.0)
         if slide:
-            step = _step_in_hull(model, damping, A, slack)
+            step, held = _step_in_hull(model, damping, A, slack, held)
         else:
             # The paper's editor: an unconstrained step, cut where it meets the boundary, then stop.
             step = model.free_step(damping)
@@ -216,14 +250,26 @@ def solve(
         candidate = x + step
         c_values, c_r, c_J = residual(candidate)
         c_cost = c_r @ c_r
+        if c_cost > cost:
+            # Before raising the damping, cut the step back along its own line (every point of it
+            # is in the hull, which is convex) to the minimum of the quadratic through the cost at
+            # both ends and the slope at x: one evaluation, where a new damping costs a new QP.
+            slope = 2.0 * (r @ (J @ step))
+            curvature = c_cost - cost - slope
+            t = min(max(-slope / (2.0 * curvature), 0.1), 0.5) if curvature > 0.0 else 0.5
+            step = t * step
+            candidate = x + step
+            c_values, c_r, c_J = residual(candidate)
+            c_cost = c_r @ c_r
+            damping *= 10.0
         if c_cost <= cost:
             # Done when the cost stalls, or when the targets are met and the last move was tiny
             # (1e-4 in L / 100 is 0.01 L units, far below what anyone sees).
             met = np.max(np.abs(c_values - y)) < 0.1 * tol
-            converged = cost - c_cost < 1e-6 * cost + 1e-12 or (met and np.linalg.norm(step) < 1e-4)
+            converged = cost - c_cost < 1e-5 * cost + 1e-12 or (met and np.linalg.norm(step) < 1e-4)
             x, values, r, J, cost = candidate, c_values, c_r, c_J, c_cost
             model = _DampedGaussNewton(J, r)
-            damping = max(damping * 0.3, 1e-9)
+            damping = max(damping * 0.5, 1e-9)
             if converged or (not slide and np.any(b - A @ x < 1e-9)):
                 break
         else:

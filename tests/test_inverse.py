@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from core.functionals import AttributeFunctionals
+from core.functionals import AttributeFunctionals, RBFFunctional
 from core.hull import Hull
-from core.inverse import StackedFunctionals, objective, solve, solve_slsqp
+from core.inverse import StackedFunctionals, _DampedGaussNewton, _step_in_hull, objective, solve, solve_slsqp
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +29,40 @@ def test_stacked_matches_the_estimators(problem):
         values, jac = stacked.values_and_jacobian(x)
         np.testing.assert_allclose(values, functionals.predict_normalised(x[None])[0], rtol=1e-12)
         np.testing.assert_allclose(jac, functionals.gradient_normalised(x[None])[0], rtol=1e-9, atol=1e-12)
+
+
+def test_stacked_matches_plain_gaussians_and_padding(problem):
+    # Plain (unnormalised) activations and attributes with fewer centres than the widest one.
+    _, functionals, _, inside = problem
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(200, 5)) * 0.4
+    mixed = AttributeFunctionals(betas=(1.0,), ridges=(1e-3,)).fit(X, np.exp(-X[:, :2] ** 2), ["p", "q"])
+    mixed.models_[0] = RBFFunctional(n_centers=4, beta=1.5, ridge=1e-2, normalize=False).fit(X, np.exp(-X[:, 0] ** 2))
+    mixed.set_range(np.array([0.1, 0.2]), np.array([0.9, 1.1]))
+    stacked = StackedFunctionals(mixed)
+    for x in inside[:5]:
+        values, jac = stacked.values_and_jacobian(x)
+        np.testing.assert_allclose(values, mixed.predict_normalised(x[None])[0], rtol=1e-12)
+        np.testing.assert_allclose(jac, mixed.gradient_normalised(x[None])[0], rtol=1e-9, atol=1e-12)
+
+
+def test_step_from_the_previous_facets_is_the_qp_step(problem):
+    # Guessing the facets a step holds is a shortcut only: whatever the guess, the step is the QP's.
+    _, _, hull, inside = problem
+    rng = np.random.default_rng(5)
+    A, b = hull.A_, hull.b_
+    checked = 0
+    for x in inside[:20]:
+        J, r = rng.normal(size=(7, 5)), rng.normal(size=7) * 3.0
+        model = _DampedGaussNewton(J, r)
+        slack = b - A @ x
+        step, held = _step_in_hull(model, 1e-3, A, slack, np.empty(0, dtype=int))
+        assert np.all(A @ step <= slack + 1e-9)
+        for guess in (held, held[:1], np.argsort(slack)[:3]):
+            again, held_again = _step_in_hull(model, 1e-3, A, slack, guess)
+            np.testing.assert_allclose(again, step, atol=1e-9)
+        checked += len(held) > 0
+    assert checked >= 10  # most of these steps are stopped by facets
 
 
 def test_reaches_a_reachable_target_near_the_start(problem):
