@@ -124,14 +124,20 @@ class _DampedGaussNewton:
     def __init__(self, J: np.ndarray, r: np.ndarray):
         self.w, self.V = np.linalg.eigh(J.T @ J)
         self.Vg = self.V.T @ (J.T @ r)
+        self._damping = None
 
     def free_step(self, damping: float) -> np.ndarray:
         """The unconstrained minimiser ``-(J'J + damping I)^-1 J'r``."""
-        return -self.V @ (self.Vg / (self.w + damping))
+        if damping != self._damping:  # every QP of one step asks for the same damping
+            self._damping = damping
+            self._free = -self.V @ (self.Vg / (self.w + damping))
+            self._whitening = self.V / np.sqrt(self.w + damping)
+        return self._free
 
     def whitening(self, damping: float) -> np.ndarray:
         """``R^-1 = V diag(1 / sqrt(w + damping))``, where ``J'J + damping I = R'R``."""
-        return self.V / np.sqrt(self.w + damping)
+        self.free_step(damping)
+        return self._whitening
 
     def constrained_step(self, damping: float, G: np.ndarray, slack: np.ndarray):
         """The minimiser subject to ``G d <= slack``, with a mask of the rows it holds with equality
@@ -159,18 +165,17 @@ class _DampedGaussNewton:
         return R_inv @ z + free, u > 0.0
 
     def equality_step(self, damping: float, G: np.ndarray, slack: np.ndarray):
-        """The minimiser subject to ``G d = slack``, or None when a multiplier is negative (so it is
-        not the minimiser subject to ``G d <= slack``) or the rows are dependent.
+        """The minimiser subject to ``G d = slack``, and whether its multipliers are all non-negative
+        (then it is also the minimiser subject to ``G d <= slack``); (None, False) for dependent rows.
         """
         R_inv = self.whitening(damping)
         GH = (G @ R_inv) @ R_inv.T  # G H^-1
+        free = self.free_step(damping)
         try:
-            multipliers = np.linalg.solve(GH @ G.T, G @ self.free_step(damping) - slack)
+            multipliers = np.linalg.solve(GH @ G.T, G @ free - slack)
         except np.linalg.LinAlgError:
-            return None
-        if np.any(multipliers < 0.0):
-            return None
-        return self.free_step(damping) - GH.T @ multipliers
+            return None, False
+        return free - GH.T @ multipliers, bool(np.all(multipliers >= 0.0))
 
 
 def _step_in_hull(model: _DampedGaussNewton, damping: float, A: np.ndarray, slack: np.ndarray,
@@ -180,16 +185,22 @@ def _step_in_hull(model: _DampedGaussNewton, damping: float, A: np.ndarray, slac
     ``guess`` are the facets the previous step held. Sliding along a face, this step usually holds
     the same ones, and then one small linear solve gives it: the step that holds them is the QP's
     solution when its multipliers are non-negative and it crosses no other facet (the KKT
-    conditions). Otherwise the QP starts with the facets the point lies on and those the
-    unconstrained step would cross; any facet a constrained step still crosses joins and the QP is
-    solved again (a few rounds at most), so the QP sees only a fraction of the hull's facets.
+    conditions). Otherwise the QP starts from the guessed facets and those their step crosses, or
+    with no guess from the facets the unconstrained step crosses; any facet a constrained step
+    still crosses joins and the QP is solved again. A step that satisfies every facet and is optimal
+    for the facets the QP saw is optimal for the hull, so the QP sees only a fraction of its facets.
     """
-    if len(guess):
-        step = model.equality_step(damping, A[guess], slack[guess])
-        if step is not None and np.all(A @ step <= slack + 1e-12):
-            return step, guess
     free = model.free_step(damping)
-    near = (slack < 1e-7) | (A @ free > slack)
+    near = None
+    if len(guess):
+        step, optimal = model.equality_step(damping, A[guess], slack[guess])
+        if step is not None:
+            near = A @ step > slack + 1e-12
+            if optimal and not near.any():
+                return step, guess
+            near[guess] = True
+    if near is None:
+        near = A @ free > slack
     step = free
     none = np.empty(0, dtype=int)
     for _ in range(12):
@@ -299,20 +310,16 @@ def _residual_function(functionals, x0, targets, hold, proximity):
     h_w = np.sqrt(np.array([float(w) for w in hold.values()]))
     rows = np.concatenate([t_idx, h_idx]).astype(int)
     n_t = len(t_idx)
-    offset = np.concatenate([y, functionals.values_and_jacobian(x0, h_idx)[0]])
+    evaluator = functionals.subset(rows)
+    offset = np.concatenate([y, evaluator.values_and_jacobian(x0)[0][n_t:]])
     weight = np.concatenate([np.ones(n_t), h_w])
     p = np.sqrt(proximity)
-    d = len(x0)
-    J = np.zeros((len(rows) + d, d))
-    J[len(rows):] = p * np.eye(d)
-
-    evaluator = functionals.subset(rows)
+    proximity_rows = p * np.eye(len(x0))
 
     def residual(x):
         values, jac = evaluator.values_and_jacobian(x)
         r = np.concatenate([weight * (values - offset), p * (x - x0)])
-        J[: len(rows)] = weight[:, None] * jac
-        return values[:n_t], r, J.copy()
+        return values[:n_t], r, np.concatenate([weight[:, None] * jac, proximity_rows])
 
     return residual, t_idx, y
 
@@ -342,5 +349,6 @@ def solve_slsqp(functionals, hull, x0, targets, hold=None, proximity: float = PR
                    constraints=[{"type": "ineq", "fun": lambda x: b - A @ x, "jac": lambda x: -A}],
                    options={"maxiter": 200, "ftol": 1e-12})
     error = float(np.max(np.abs(residual(res.x)[0] - y)))
-    return EditResult(res.x, functionals.values_and_jacobian(res.x)[0], error < tol, bool(np.any(np.abs(A @ res.x - b) < 1e-7)), int(res.nit), error,
-                      float(np.linalg.norm(res.x - x0)))
+    return EditResult(res.x, functionals.values_and_jacobian(res.x)[0], reached=error < tol,
+                      at_boundary=bool(np.any(np.abs(A @ res.x - b) < 1e-7)), iterations=int(res.nit),
+                      max_target_error=error, distance=float(np.linalg.norm(res.x - x0)))
