@@ -1,11 +1,12 @@
 """Benchmark: our inverse solve against scipy's SLSQP on the same edits of a control space.
 
-    python benchmarks/bench_inverse.py SPACE.npz [--problems 300] [--repeats 3]
+    python benchmarks/bench_inverse.py SPACE.npz [--problems 300] [--repeats 3] [--ftol-sweep]
 
 Each problem starts at a library material, sets one attribute to its current value +-0.2 (clipped
 to [0.05, 0.95]) and holds two others. Both solvers minimise the same objective over the same hull;
 the script prints time per edit, the speed ratio, and how often each objective is lower; where SLSQP
 is lower, it restarts SLSQP from our solution to tell a different local optimum from an unfinished solve.
+SLSQP runs with ftol 1e-12; --ftol-sweep shows what looser tolerances cost it in objective.
 """
 
 from __future__ import annotations
@@ -41,24 +42,26 @@ def main() -> int:
     parser.add_argument("space", type=Path)
     parser.add_argument("--problems", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=3, help="time each edit as the best of this many runs")
+    parser.add_argument("--ftol-sweep", action="store_true",
+                        help="also time SLSQP at looser tolerances (one run each) and count its near-best objectives")
     args = parser.parse_args()
     if args.problems < 1 or args.repeats < 1:
         parser.error("--problems and --repeats must be at least 1")
     space = ControlSpace.load(args.space)
     cases = list(problems(space, args.problems))
-    # Each solver runs its own loops: interleaving them lets one's BLAS threads slow the other down.
-    # Each edit is timed as the best of --repeats runs (as timeit does), which keeps a busy machine's
-    # pauses out of both solvers' figures; the solves themselves are deterministic.
-    results = {}
-    for name, solver in (("ours", solve), ("slsqp", solve_slsqp)):
-        times = np.full(len(cases), np.inf)
-        for _ in range(args.repeats):
-            found = []
+    # Each solver runs its own loop over the edits (interleaving single solves lets one's BLAS threads
+    # slow the other down), and the loops alternate, so a slow spell of a busy machine falls on both.
+    # Each edit is timed as the best of --repeats runs, as timeit does; the solves are deterministic.
+    solvers = {"ours": solve, "slsqp": solve_slsqp}
+    results = {name: (np.full(len(cases), np.inf), None) for name in solvers}
+    for _ in range(args.repeats):
+        for name, solver in solvers.items():
+            times, found = results[name][0], []
             for i, (x0, targets, hold) in enumerate(cases):
                 t = time.perf_counter()
                 found.append(solver(space.stacked, space.hull, x0, targets, hold))
                 times[i] = min(times[i], time.perf_counter() - t)
-        results[name] = (times, found)
+            results[name] = (times, found)
     t_ours, ours = results["ours"]
     t_theirs, theirs = results["slsqp"]
     f_ours = np.array([objective(space.stacked, r.x, c[0], c[1], c[2]) for r, c in zip(ours, cases)])
@@ -90,6 +93,20 @@ def main() -> int:
         gains = np.array(gains)
         print(f"the {len(higher)} higher ones, SLSQP restarted from our solution: lowers it by < 0.1% in "
               f"{np.mean(gains < 1e-3):6.1%} (largest {gains.max():.2%}): other local optima, not unfinished solves")
+    if args.ftol_sweep:
+        # Is ftol 1e-12 fair to SLSQP? Looser tolerances are faster but stop short of the optimum.
+        best = np.minimum(f_ours, f_theirs)
+        print(f"share within 0.1% of the best objective found: ours {np.mean(f_ours <= 1.001 * best + 1e-12):6.1%}, "
+              f"SLSQP ftol 1e-12 {np.mean(f_theirs <= 1.001 * best + 1e-12):6.1%}")
+        for ftol in (1e-10, 1e-8, 1e-6):
+            times, f = [], []
+            for x0, targets, hold in cases:
+                t = time.perf_counter()
+                found = solve_slsqp(space.stacked, space.hull, x0, targets, hold, ftol=ftol)
+                times.append(time.perf_counter() - t)
+                f.append(objective(space.stacked, found.x, x0, targets, hold))
+            print(f"SLSQP ftol {ftol:.0e}: median {np.median(times) * 1e3:7.3f} ms, within 0.1% of the best "
+                  f"{np.mean(np.array(f) <= 1.001 * best + 1e-12):6.1%}")
     return 0
 
 

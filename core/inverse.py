@@ -55,6 +55,7 @@ class StackedFunctionals:
         self._offset = arrays["intercept"] - arrays["lo"]
         self._scale = scale
         self._gradient_scale = 2.0 * arrays["beta"][:, None] * scale[:, None]
+        self.all_normalized = bool(normalize.all())
 
     def subset(self, rows) -> "StackedFunctionals":
         """The same evaluator restricted to the attributes ``rows`` (indices), sliced once."""
@@ -63,6 +64,7 @@ class StackedFunctionals:
         for name, value in vars(self).items():
             if name.startswith("_"):
                 setattr(sub, name, value[rows])
+        sub.all_normalized = bool(sub._normalized.all())
         return sub
 
     def index(self, attribute: str) -> int:
@@ -78,18 +80,26 @@ class StackedFunctionals:
         """
         if rows is not None:
             return self.subset(rows).values_and_jacobian(x)
-        centers, normalized = self._centers, self._normalized
+        centers, normalized, weights = self._centers, self._normalized, self._weights
         m, k, d = centers.shape
-        # -beta ||x - c||^2, expanded so the centres enter through one matrix-vector product.
-        logits = self._beta * (2.0 * (centers.reshape(-1, d) @ x).reshape(m, k) - self._sq_norms - x @ x)
-        # Subtracting each normalised row's maximum keeps it finite far from every centre.
-        logits -= normalized * logits.max(axis=1, keepdims=True)
-        g = np.exp(logits) * self._valid
-        h = g / (normalized * g.sum(axis=1, keepdims=True) + (1.0 - normalized))
-        s = np.einsum("mk,mk->m", h, self._weights)
-        # Gradient: normalised 2 beta sum_i (w_i - s) h_i c_i; plain 2 beta (sum_i w_i g_i c_i - s x).
-        gradient = np.einsum("mk,mkd->md", h * (self._weights - normalized * s[:, None]), centers)
-        gradient -= ((1.0 - normalized) * s[:, None]) * x
+        # -beta ||x - c||^2 + beta ||x||^2, expanded so the centres enter through one matrix-vector
+        # product; the beta ||x||^2 is the same for every centre of a row.
+        logits = self._beta * (2.0 * (centers.reshape(-1, d) @ x).reshape(m, k) - self._sq_norms)
+        if self.all_normalized:  # the authors' networks: the row's constant cancels in h
+            # Subtracting each row's maximum keeps it finite far from every centre.
+            g = np.exp(logits - logits.max(axis=1, keepdims=True)) * self._valid
+            h = g / g.sum(axis=1, keepdims=True)
+            s = np.einsum("mk,mk->m", h, weights)
+            # Gradient 2 beta sum_i (w_i - s) h_i c_i.
+            gradient = np.einsum("mk,mkd->md", h * (weights - s[:, None]), centers)
+        else:
+            logits -= np.where(normalized, logits.max(axis=1, keepdims=True), self._beta * (x @ x))
+            g = np.exp(logits) * self._valid
+            h = g / (normalized * g.sum(axis=1, keepdims=True) + (1.0 - normalized))
+            s = np.einsum("mk,mk->m", h, weights)
+            # Normalised rows as above; plain ones 2 beta (sum_i w_i g_i c_i - s x).
+            gradient = np.einsum("mk,mkd->md", h * (weights - normalized * s[:, None]), centers)
+            gradient -= ((1.0 - normalized) * s[:, None]) * x
         return (s + self._offset) * self._scale, self._gradient_scale * gradient
 
 
@@ -238,17 +248,16 @@ def solve(
     x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
     if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must be {hull.dim} finite coordinates, got shape {x0.shape}")
-    residual, t_idx, y = _residual_function(functionals, x0, targets, hold, proximity)
+    residual, y, (values, r, J) = _residual_function(functionals, x0, targets, hold, proximity)
     A, b = _relaxed_hull(hull, x0)
     x = x0.copy()
-    values, r, J = residual(x)
     cost = r @ r
     damping = 1e-3
     it = 0
     model = _DampedGaussNewton(J, r)
     held = np.empty(0, dtype=int)  # the facets the last step held
+    slack = np.maximum(b - A @ x, 0.0)
     for it in range(1, max_iter + 1):
-        slack = np.maximum(b - A @ x, 0.0)
         if slide:
             step, held = _step_in_hull(model, damping, A, slack, held)
         else:
@@ -281,7 +290,8 @@ def solve(
             x, values, r, J, cost = candidate, c_values, c_r, c_J, c_cost
             model = _DampedGaussNewton(J, r)
             damping = max(damping * 0.5, 1e-9)
-            if converged or (not slide and np.any(b - A @ x < 1e-9)):
+            slack = np.maximum(b - A @ x, 0.0)
+            if converged or (not slide and np.any(slack < 1e-9)):
                 break
         else:
             damping *= 10.0
@@ -300,7 +310,10 @@ def solve(
 
 
 def _residual_function(functionals, x0, targets, hold, proximity):
-    """Residual vector r(x) whose squared norm is :func:`objective`, with its Jacobian."""
+    """``(residual, y, start)``: the function ``x -> (values of the targeted attributes, r, J)`` whose
+    ``r @ r`` is :func:`objective`, the target values ``y``, and that function's output at ``x0``
+    (evaluated once, together with the held attributes' values there).
+    """
     if not targets:
         raise ValueError("targets is empty: name at least one attribute and its value")
     t_idx = np.array([functionals.index(a) for a in targets])
@@ -311,17 +324,20 @@ def _residual_function(functionals, x0, targets, hold, proximity):
     rows = np.concatenate([t_idx, h_idx]).astype(int)
     n_t = len(t_idx)
     evaluator = functionals.subset(rows)
-    offset = np.concatenate([y, evaluator.values_and_jacobian(x0)[0][n_t:]])
+    values0, jac0 = evaluator.values_and_jacobian(x0)
+    offset = np.concatenate([y, values0[n_t:]])
     weight = np.concatenate([np.ones(n_t), h_w])
     p = np.sqrt(proximity)
     proximity_rows = p * np.eye(len(x0))
 
-    def residual(x):
-        values, jac = evaluator.values_and_jacobian(x)
+    def assemble(x, values, jac):
         r = np.concatenate([weight * (values - offset), p * (x - x0)])
         return values[:n_t], r, np.concatenate([weight[:, None] * jac, proximity_rows])
 
-    return residual, t_idx, y
+    def residual(x):
+        return assemble(x, *evaluator.values_and_jacobian(x))
+
+    return residual, y, assemble(x0, values0, jac0)
 
 
 def objective(functionals: StackedFunctionals, x, x0, targets, hold=None, proximity: float = PROXIMITY) -> float:
@@ -332,13 +348,15 @@ def objective(functionals: StackedFunctionals, x, x0, targets, hold=None, proxim
 
 
 def solve_slsqp(functionals, hull, x0, targets, hold=None, proximity: float = PROXIMITY, tol: float = 1e-3,
-                start=None) -> EditResult:
+                start=None, ftol: float = 1e-12) -> EditResult:
     """The same problem with scipy's SLSQP (the hull as linear inequalities), as the authors' editor did.
 
     ``start`` (d,): where the iteration begins (default ``x0``; the objective always measures from ``x0``).
+    ``ftol``: SLSQP's stopping tolerance on the objective; looser values stop it short of the optimum
+    on many edits (``benchmarks/bench_inverse.py --ftol-sweep`` measures how many).
     """
     x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
-    residual, t_idx, y = _residual_function(functionals, x0, targets, hold, proximity)
+    residual, y, _ = _residual_function(functionals, x0, targets, hold, proximity)
     A, b = _relaxed_hull(hull, x0)
 
     def fun(x):
@@ -347,7 +365,7 @@ def solve_slsqp(functionals, hull, x0, targets, hold=None, proximity: float = PR
 
     res = minimize(fun, x0 if start is None else np.asarray(start, dtype=np.float64), jac=True, method="SLSQP",
                    constraints=[{"type": "ineq", "fun": lambda x: b - A @ x, "jac": lambda x: -A}],
-                   options={"maxiter": 200, "ftol": 1e-12})
+                   options={"maxiter": 200, "ftol": ftol})
     error = float(np.max(np.abs(residual(res.x)[0] - y)))
     return EditResult(res.x, functionals.values_and_jacobian(res.x)[0], reached=error < tol,
                       at_boundary=bool(np.any(np.abs(A @ res.x - b) < 1e-7)), iterations=int(res.nit),
