@@ -1,6 +1,6 @@
 """Benchmark: our inverse solve against scipy's SLSQP on the same edits of a control space.
 
-    python benchmarks/bench_inverse.py SPACE.npz [--problems 300] [--repeats 3] [--ftol-sweep]
+    python benchmarks/bench_inverse.py SPACE.npz [--problems 300] [--seed 0] [--repeats 3] [--ftol-sweep]
 
 Each problem starts at a library material, sets one attribute to its current value +-0.2 (clipped
 to [0.05, 0.95]) and holds two others. Both solvers minimise the same objective over the same hull;
@@ -41,6 +41,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("space", type=Path)
     parser.add_argument("--problems", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0, help="which random edits")
     parser.add_argument("--repeats", type=int, default=3, help="time each edit as the best of this many runs")
     parser.add_argument("--ftol-sweep", action="store_true",
                         help="also time SLSQP at looser tolerances (one run each) and count its near-best objectives")
@@ -48,7 +49,7 @@ def main() -> int:
     if args.problems < 1 or args.repeats < 1:
         parser.error("--problems and --repeats must be at least 1")
     space = ControlSpace.load(args.space)
-    cases = list(problems(space, args.problems))
+    cases = list(problems(space, args.problems, args.seed))
     # Each solver runs its own loop over the edits (interleaving single solves lets one's BLAS threads
     # slow the other down), and the loops alternate, so a slow spell of a busy machine falls on both.
     # Each edit is timed as the best of --repeats runs, as timeit does; the solves are deterministic.
@@ -71,7 +72,7 @@ def main() -> int:
     inside = np.array([space.hull.contains(r.x, tol=1e-9) for r in ours])
     rows = cases
     tol = 1e-3 * f_theirs + 1e-8
-    print(f"space: {space.label}; {len(rows)} edits (one target, two held attributes)")
+    print(f"space: {space.label}; {len(rows)} edits (one target, two held attributes; seed {args.seed})")
     print(f"ours   median {np.median(t_ours) * 1e3:7.3f} ms  p95 {np.percentile(t_ours, 95) * 1e3:7.3f} ms  "
           f"targets reached {r_ours.mean():6.1%}  inside hull {inside.mean():6.1%}")
     print(f"SLSQP  median {np.median(t_theirs) * 1e3:7.3f} ms  p95 {np.percentile(t_theirs, 95) * 1e3:7.3f} ms  "
