@@ -44,7 +44,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0, help="which random edits")
     parser.add_argument("--repeats", type=int, default=3, help="time each edit as the best of this many runs")
     parser.add_argument("--ftol-sweep", action="store_true",
-                        help="also time SLSQP at looser tolerances (one run each) and count its near-best objectives")
+                        help="also time SLSQP at looser tolerances and count its near-best objectives")
     args = parser.parse_args()
     if args.problems < 1 or args.repeats < 1:
         parser.error("--problems and --repeats must be at least 1")
@@ -100,14 +100,16 @@ def main() -> int:
         print(f"share within 0.1% of the best objective found: ours {np.mean(f_ours <= 1.001 * best + 1e-12):6.1%}, "
               f"SLSQP ftol 1e-12 {np.mean(f_theirs <= 1.001 * best + 1e-12):6.1%}")
         for ftol in (1e-10, 1e-8, 1e-6):
-            times, f = [], []
-            for x0, targets, hold in cases:
-                t = time.perf_counter()
-                found = solve_slsqp(space.stacked, space.hull, x0, targets, hold, ftol=ftol)
-                times.append(time.perf_counter() - t)
-                f.append(objective(space.stacked, found.x, x0, targets, hold))
-            print(f"SLSQP ftol {ftol:.0e}: median {np.median(times) * 1e3:7.3f} ms, within 0.1% of the best "
-                  f"{np.mean(np.array(f) <= 1.001 * best + 1e-12):6.1%}")
+            times, f = np.full(len(cases), np.inf), np.zeros(len(cases))
+            for _ in range(args.repeats):
+                for i, (x0, targets, hold) in enumerate(cases):
+                    t = time.perf_counter()
+                    found = solve_slsqp(space.stacked, space.hull, x0, targets, hold, ftol=ftol)
+                    times[i] = min(times[i], time.perf_counter() - t)
+                    f[i] = objective(space.stacked, found.x, x0, targets, hold)
+            near_best = np.mean(f <= 1.001 * best + 1e-12)
+            print(f"SLSQP ftol {ftol:.0e}: median {np.median(times) * 1e3:7.3f} ms "
+                  f"({np.median(times) / np.median(t_ours):.1f} x ours), within 0.1% of the best {near_best:6.1%}")
     return 0
 
 
