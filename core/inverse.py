@@ -8,9 +8,9 @@ materials, optionally holding other attributes near their values at ``x0``.
 The solver is a Levenberg-Marquardt iteration on the attribute residuals in its minimum-norm form
 (each step is the smallest move that fixes the linearised residuals, so the path stays near ``x0``),
 with the hull handled as an active set: a step is cut where it meets a facet, and later steps slide
-along the facets they touch instead of stopping there. A step that raises the cost is first cut
-back along its line, then the damping rises. The paper's own editor stopped at the
-boundary; ``slide=False`` does that. :func:`solve_slsqp` solves the same problem with scipy's SLSQP,
+along the facets they touch instead of stopping there; each step first tries the facets the last
+one held, which is exact by a KKT check. A step that raises the cost is first cut back along its
+line, then the damping rises. The paper's own editor stopped at the boundary; ``slide=False`` does that. :func:`solve_slsqp` solves the same problem with scipy's SLSQP,
 as the authors' editor did, for comparison.
 """
 
@@ -137,7 +137,7 @@ class _DampedGaussNewton:
         self._damping = None
 
     def free_step(self, damping: float) -> np.ndarray:
-        """The unconstrained minimiser ``-(J'J + damping I)^-1 J'r``."""
+        """The unconstrained minimiser ``-(J'J + damping I)^-1 J'r`` (cached per damping: read-only)."""
         if damping != self._damping:  # every QP of one step asks for the same damping
             self._damping = damping
             self._free = -self.V @ (self.Vg / (self.w + damping))
