@@ -10,8 +10,9 @@ The solver is a Levenberg-Marquardt iteration on the attribute residuals in its 
 with the hull handled as an active set: a step is cut where it meets a facet, and later steps slide
 along the facets they touch instead of stopping there; each step first tries the facets the last
 one held, which is exact by a KKT check. A step that raises the cost is first cut back along its
-line, then the damping rises. The paper's own editor stopped at the boundary; ``slide=False`` does that. :func:`solve_slsqp` solves the same problem with scipy's SLSQP,
-as the authors' editor did, for comparison.
+line, then the damping rises. The paper's own editor stopped at the boundary; ``slide=False`` does
+that. :func:`solve_slsqp` solves the same problem with scipy's SLSQP, as the authors' editor did, for
+comparison.
 """
 
 from __future__ import annotations
