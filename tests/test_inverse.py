@@ -23,27 +23,28 @@ def problem():
     return StackedFunctionals(functionals), functionals, hull, inside
 
 
-def test_stacked_matches_the_estimators(problem):
-    stacked, functionals, _, inside = problem
-    for x in inside[:5]:
+def _assert_stacked_matches(functionals, points):
+    stacked = StackedFunctionals(functionals)
+    for x in points:
         values, jac = stacked.values_and_jacobian(x)
         np.testing.assert_allclose(values, functionals.predict_normalised(x[None])[0], rtol=1e-12)
         np.testing.assert_allclose(jac, functionals.gradient_normalised(x[None])[0], rtol=1e-9, atol=1e-12)
 
 
+def test_stacked_matches_the_estimators(problem):
+    _, functionals, _, inside = problem
+    _assert_stacked_matches(functionals, inside[:5])
+
+
 def test_stacked_matches_plain_gaussians_and_padding(problem):
     # Plain (unnormalised) activations and attributes with fewer centres than the widest one.
-    _, functionals, _, inside = problem
+    inside = problem[3]
     rng = np.random.default_rng(3)
     X = rng.normal(size=(200, 5)) * 0.4
     mixed = AttributeFunctionals(betas=(1.0,), ridges=(1e-3,)).fit(X, np.exp(-X[:, :2] ** 2), ["p", "q"])
     mixed.models_[0] = RBFFunctional(n_centers=4, beta=1.5, ridge=1e-2, normalize=False).fit(X, np.exp(-X[:, 0] ** 2))
     mixed.set_range(np.array([0.1, 0.2]), np.array([0.9, 1.1]))
-    stacked = StackedFunctionals(mixed)
-    for x in inside[:5]:
-        values, jac = stacked.values_and_jacobian(x)
-        np.testing.assert_allclose(values, mixed.predict_normalised(x[None])[0], rtol=1e-12)
-        np.testing.assert_allclose(jac, mixed.gradient_normalised(x[None])[0], rtol=1e-9, atol=1e-12)
+    _assert_stacked_matches(mixed, inside[:5])
 
 
 def test_step_from_the_previous_facets_is_the_qp_step(problem):
