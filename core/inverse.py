@@ -284,12 +284,16 @@ def solve(
             c_cost = c_r @ c_r
             damping *= 10.0
         if c_cost <= cost:
-            # Done when the cost stalls (a step gaining under 2e-5 of it: the iteration converges
-            # linearly at worst, so what is left is of that order, far inside the 1e-3 the benchmark
-            # compares objectives by), or when the targets are met and the last move was tiny
-            # (1e-4 in L / 100 is 0.01 L units, far below what anyone sees).
+            # Done when the cost stalls: the step gained under 4e-5 of it and the model promised no
+            # more (as MINPACK's ftol test; a small gain alone can be a poor step, not the optimum).
+            # The iteration converges linearly at worst, so what is left is of that order, far
+            # inside the 1e-3 the benchmark compares objectives by. Also done when the targets are
+            # met and the last move was tiny (1e-4 in L / 100 is 0.01 L units, invisible).
             met = np.max(np.abs(c_values - y)) < 0.1 * tol
-            converged = cost - c_cost < 2e-5 * cost + 1e-12 or (met and np.linalg.norm(step) < 1e-4)
+            Jd = J @ step
+            promised = -(2.0 * (r @ Jd) + Jd @ Jd)  # the Gauss-Newton model's gain
+            stalled = max(cost - c_cost, promised) < 4e-5 * cost + 1e-12
+            converged = stalled or (met and np.linalg.norm(step) < 1e-4)
             x, values, r, J, cost = candidate, c_values, c_r, c_J, c_cost
             model = _DampedGaussNewton(J, r)
             damping = max(damping * 0.5, 1e-9)
