@@ -190,8 +190,9 @@ class _DampedGaussNewton:
 
 
 def _step_in_hull(model: _DampedGaussNewton, damping: float, A: np.ndarray, slack: np.ndarray,
-                  guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The constrained step from a point with facet slacks ``slack``, and the facets it holds (indices).
+                  guess: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The constrained step from a point with facet slacks ``slack``, the facets it holds (indices)
+    and ``A @ step`` (which the caller needs for the next slacks).
 
     ``guess`` are the facets the previous step held. Sliding along a face, this step usually holds
     the same ones, and then one small linear solve gives it: the step that holds them is the QP's
@@ -206,25 +207,28 @@ def _step_in_hull(model: _DampedGaussNewton, damping: float, A: np.ndarray, slac
     if len(guess):
         step, optimal = model.equality_step(damping, A[guess], slack[guess])
         if step is not None:
-            near = A @ step > slack + 1e-12
+            rate = A @ step
+            near = rate > slack + 1e-12
             if optimal and not near.any():
-                return step, guess
+                return step, guess, rate
             near[guess] = True
     if near is None:
-        near = A @ free > slack
+        rate = A @ free
+        near = rate > slack
     step = free
     none = np.empty(0, dtype=int)
     for _ in range(12):
         if not near.any():
-            return step, none
+            return step, none, rate
         step, held = model.constrained_step(damping, A[near], slack[near])
         if step is None:
-            return np.zeros_like(free), none
-        crossing = ~near & (A @ step > slack)
+            break
+        rate = A @ step
+        crossing = ~near & (rate > slack)
         if not crossing.any():
-            return step, np.flatnonzero(near)[held]
+            return step, np.flatnonzero(near)[held], rate
         near |= crossing
-    return np.zeros_like(free), none
+    return np.zeros_like(free), none, np.zeros_like(slack)
 
 
 def solve(
@@ -260,14 +264,14 @@ def solve(
     slack = np.maximum(b - A @ x, 0.0)
     for it in range(1, max_iter + 1):
         if slide:
-            step, held = _step_in_hull(model, damping, A, slack, held)
+            step, held, rate = _step_in_hull(model, damping, A, slack, held)
         else:
             # The paper's editor: an unconstrained step, cut where it meets the boundary, then stop.
             step = model.free_step(damping)
             rate = A @ step
             ahead = rate > 1e-12
             t = min(1.0, float(np.min(slack[ahead] / rate[ahead]))) if ahead.any() else 1.0
-            step = t * step
+            step, rate = t * step, t * rate
         candidate = x + step
         c_values, c_r, c_J = residual(candidate)
         c_cost = c_r @ c_r
@@ -278,7 +282,7 @@ def solve(
             slope = 2.0 * (r @ (J @ step))
             curvature = c_cost - cost - slope
             t = min(max(-slope / (2.0 * curvature), 0.1), 0.5) if curvature > 0.0 else 0.5
-            step = t * step
+            step, rate = t * step, t * rate
             candidate = x + step
             c_values, c_r, c_J = residual(candidate)
             c_cost = c_r @ c_r
@@ -297,7 +301,7 @@ def solve(
             x, values, r, J, cost = candidate, c_values, c_r, c_J, c_cost
             model = _DampedGaussNewton(J, r)
             damping = max(damping * 0.5, 1e-9)
-            slack = np.maximum(b - A @ x, 0.0)
+            slack = np.maximum(slack - rate, 0.0)  # b - A x at the new x
             if converged or (not slide and np.any(slack < 1e-9)):
                 break
         else:

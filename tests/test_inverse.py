@@ -57,11 +57,12 @@ def test_step_from_the_previous_facets_is_the_qp_step(problem):
         J, r = rng.normal(size=(7, 5)), rng.normal(size=7) * 3.0
         model = _DampedGaussNewton(J, r)
         slack = b - A @ x
-        step, held = _step_in_hull(model, 1e-3, A, slack, np.empty(0, dtype=int))
+        step, held, rate = _step_in_hull(model, 1e-3, A, slack, np.empty(0, dtype=int))
         assert np.all(A @ step <= slack + 1e-9)
         for guess in (held, held[:1], np.argsort(slack)[:3]):
-            again, held_again = _step_in_hull(model, 1e-3, A, slack, guess)
+            again, _, rate = _step_in_hull(model, 1e-3, A, slack, guess)
             np.testing.assert_allclose(again, step, atol=1e-9)
+            np.testing.assert_allclose(rate, A @ again, atol=1e-12)
         checked += len(held) > 0
     assert checked >= 10  # most of these steps are stopped by facets
 
