@@ -12,6 +12,7 @@ SLSQP runs with ftol 1e-12; --ftol-sweep shows what looser tolerances cost it in
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -37,6 +38,21 @@ def problems(space: ControlSpace, n: int, seed: int = 0):
         yield x0, {attributes[edited]: float(np.clip(value, 0.05, 0.95))}, {attributes[h]: 1.0 for h in held}
 
 
+def timed_pass(solver, space: ControlSpace, cases, times: np.ndarray) -> list:
+    """Solve every edit once; ``times`` (s, one per edit) keeps the best time seen. Returns the results."""
+    found = []
+    for i, (x0, targets, hold) in enumerate(cases):
+        t = time.perf_counter()
+        found.append(solver(space.stacked, space.hull, x0, targets, hold))
+        times[i] = min(times[i], time.perf_counter() - t)
+    return found
+
+
+def objectives(space: ControlSpace, found, cases) -> np.ndarray:
+    """The objective both solvers minimise, at each result."""
+    return np.array([objective(space.stacked, r.x, *c) for r, c in zip(found, cases)])
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("space", type=Path)
@@ -54,19 +70,15 @@ def main() -> int:
     # slow the other down), and the loops alternate, so a slow spell of a busy machine falls on both.
     # Each edit is timed as the best of --repeats runs, as timeit does; the solves are deterministic.
     solvers = {"ours": solve, "slsqp": solve_slsqp}
-    results = {name: (np.full(len(cases), np.inf), None) for name in solvers}
+    times = {name: np.full(len(cases), np.inf) for name in solvers}
+    found = {}
     for _ in range(args.repeats):
         for name, solver in solvers.items():
-            times, found = results[name][0], []
-            for i, (x0, targets, hold) in enumerate(cases):
-                t = time.perf_counter()
-                found.append(solver(space.stacked, space.hull, x0, targets, hold))
-                times[i] = min(times[i], time.perf_counter() - t)
-            results[name] = (times, found)
-    t_ours, ours = results["ours"]
-    t_theirs, theirs = results["slsqp"]
-    f_ours = np.array([objective(space.stacked, r.x, c[0], c[1], c[2]) for r, c in zip(ours, cases)])
-    f_theirs = np.array([objective(space.stacked, r.x, c[0], c[1], c[2]) for r, c in zip(theirs, cases)])
+            found[name] = timed_pass(solver, space, cases, times[name])
+    t_ours, ours = times["ours"], found["ours"]
+    t_theirs, theirs = times["slsqp"], found["slsqp"]
+    f_ours = objectives(space, ours, cases)
+    f_theirs = objectives(space, theirs, cases)
     r_ours = np.array([r.reached for r in ours])
     r_theirs = np.array([r.reached for r in theirs])
     inside = np.array([space.hull.contains(r.x, tol=1e-9) for r in ours])
@@ -100,16 +112,12 @@ def main() -> int:
         print(f"share within 0.1% of the best objective found: ours {np.mean(f_ours <= 1.001 * best + 1e-12):6.1%}, "
               f"SLSQP ftol 1e-12 {np.mean(f_theirs <= 1.001 * best + 1e-12):6.1%}")
         for ftol in (1e-10, 1e-8, 1e-6):
-            times, f = np.full(len(cases), np.inf), np.zeros(len(cases))
+            t_loose = np.full(len(cases), np.inf)
             for _ in range(args.repeats):
-                for i, (x0, targets, hold) in enumerate(cases):
-                    t = time.perf_counter()
-                    found = solve_slsqp(space.stacked, space.hull, x0, targets, hold, ftol=ftol)
-                    times[i] = min(times[i], time.perf_counter() - t)
-                    f[i] = objective(space.stacked, found.x, x0, targets, hold)
-            near_best = np.mean(f <= 1.001 * best + 1e-12)
-            print(f"SLSQP ftol {ftol:.0e}: median {np.median(times) * 1e3:7.3f} ms "
-                  f"({np.median(times) / np.median(t_ours):.1f} x ours), within 0.1% of the best {near_best:6.1%}")
+                loose = timed_pass(functools.partial(solve_slsqp, ftol=ftol), space, cases, t_loose)
+            near_best = np.mean(objectives(space, loose, cases) <= 1.001 * best + 1e-12)
+            print(f"SLSQP ftol {ftol:.0e}: median {np.median(t_loose) * 1e3:7.3f} ms "
+                  f"({np.median(t_loose) / np.median(t_ours):.1f} x ours), within 0.1% of the best {near_best:6.1%}")
     return 0
 
 
