@@ -128,8 +128,9 @@ class _DampedGaussNewton:
 
     ``J'J = V diag(w) V'`` is factored once per point (one 5 x 5 ``eigh``); every damping the
     Levenberg-Marquardt loop tries and every facet set the active-set loop tries is then matrix
-    products only. (LAPACK solves with many right-hand sides go through OpenBLAS's threaded path,
-    which costs tens of microseconds for a 5 x 5 system; products and ``eigh`` cost a few.)
+    products, an NNLS, or one k x k single right-hand-side solve for a guessed facet set. (LAPACK
+    solves with many right-hand sides go through OpenBLAS's threaded path, which costs tens of
+    microseconds for a 5 x 5 system; products and ``eigh`` cost a few.)
     """
 
     def __init__(self, J: np.ndarray, r: np.ndarray):
