@@ -16,12 +16,14 @@ from typing import Iterator, Mapping
 
 import numpy as np
 
+from .errors import CoreError
+
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-class ArtifactError(ValueError):
+class ArtifactError(CoreError, ValueError):
     """A file on disk is not the artefact it claims to be (wrong kind, version, or contents)."""
 
 

@@ -13,8 +13,9 @@ from . import __version__, analytic_space, data, demo, gamut, ratings, similarit
 from . import report as analysis_report  # cmd_edit has a local named report
 
 
-class CliError(Exception):
-    """A user-facing error: printed as ``error: <message>`` with exit code 1."""
+from .errors import CoreError
+from .errors import UsageError as CliError  # the name the sub-commands raise
+
 
 
 def _data_dir(args, datasets) -> Path:
@@ -365,7 +366,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except CliError as exc:
+    except CoreError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -36,6 +36,7 @@ from functools import lru_cache
 from pathlib import Path, PurePosixPath
 
 from .artifact import ArtifactError
+from .errors import CoreError
 
 __all__ = [
     "DATASETS",
@@ -73,7 +74,7 @@ _USER_AGENT = "perceptual-materials-data/1"
 Progress = Callable[[int, "int | None", str], None]
 
 
-class DataNotFoundError(FileNotFoundError):
+class DataNotFoundError(CoreError, FileNotFoundError):
     """Requested datasets are not available locally; the message says how to get them.
 
     ``missing`` maps each unavailable dataset to the required files (paths inside its folder) that are absent.
@@ -84,7 +85,7 @@ class DataNotFoundError(FileNotFoundError):
         self.missing = dict(missing or {})
 
 
-class DownloadError(Exception):
+class DownloadError(CoreError):
     """A download failed or produced files that do not match the manifest; nothing was written."""
 
 

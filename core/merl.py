@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .artifact import atomic_path
+from .errors import CoreError
 from .grid import N_CELLS, SHAPE
 
 #: Stored number times this factor (per R, G, B channel) is reflectance in 1/sr.
@@ -34,7 +35,7 @@ _VALID = (
 )
 
 
-class MerlFormatError(ValueError):
+class MerlFormatError(CoreError, ValueError):
     """A file is not a valid MERL ``.binary`` table; ``path`` names it and ``problem`` says why."""
 
     def __init__(self, path: str | os.PathLike, problem: str):

@@ -13,13 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import CoreError
 from .grid import SHAPE, merl_grid
 
 _LAYERS = ("dense_1", "dense_2", "dense_3")
 _SHAPES = ((6, 21), (21, 21), (21, 3))
 
 
-class NbrdfFormatError(ValueError):
+class NbrdfFormatError(CoreError, ValueError):
     """An ``.h5`` file is not a neural MERL reconstruction of the expected architecture."""
 
 

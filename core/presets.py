@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .artifact import write_text_atomic
+from .errors import CoreError
 from .controlspace import ControlSpace, coordinates
 from .editing import EditOutcome, edit
 
@@ -32,7 +33,7 @@ FORMAT_VERSION = 1
 SPACES = ("human", "predicted", "any")
 
 
-class PresetError(ValueError):
+class PresetError(CoreError, ValueError):
     """A preset file is malformed; the message names the file, the field and what is expected."""
 
 
