@@ -259,7 +259,11 @@ def test_refit_from_upstream_matches_committed_coefficients(merl_basis, upstream
     model, names, x, y = P.calibrate(merl_basis, table)
     committed = P.load_default()
     assert len(names) == 82 and list(names) == committed.provenance["materials"]
-    np.testing.assert_array_equal(model.ridges_, committed.ridges_)
+    # Each ridge is a choice from DEFAULT_RIDGES = np.logspace(-3, 3, 25), whose values come from pow() and
+    # differ in the last bit between libm and CPU builds (8.9e-16 seen on another machine). A relative
+    # tolerance of 1e-12 absorbs that and is still far finer than the grid's spacing (a factor of 1.78),
+    # so a different choice of ridge fails.
+    np.testing.assert_allclose(model.ridges_, committed.ridges_, rtol=1e-12, atol=0)
     # Closed-form solves on statistics of a float32 basis: agreement to rounding, with room for BLAS.
     for attr in ("mean_", "scale_", "lower_", "upper_", "weights_", "intercepts_"):
         np.testing.assert_allclose(getattr(model, attr), getattr(committed, attr), rtol=1e-4, atol=1e-5,
