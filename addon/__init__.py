@@ -3,8 +3,10 @@
 
 Modules: :mod:`.properties` (state on ``Material.perceptual``), :mod:`.live` (debounced slider ->
 solve -> bake -> texture), :mod:`.session` (loaded spaces, their files, background jobs),
-:mod:`.operators`, :mod:`.panels`, :mod:`.plot` (slice plot), :mod:`.thumbnail` (Cycles asset
-thumbnails), :mod:`.nodes` (the lookup node group) and :mod:`.render_scene` (reference renders).
+:mod:`.operators`, :mod:`.panels`, :mod:`.preferences` (the list of known spaces), :mod:`.plot`
+(slice plot), :mod:`.thumbnail` (Cycles asset thumbnails), :mod:`.nodes` (the lookup node group),
+:mod:`.render_scene` (reference renders) and :mod:`.guard` (turns a failure in any callback Blender
+calls on its own -- timer, handler, property update -- into a status line instead of a traceback).
 
 ``register``/``unregister`` are symmetric and idempotent: registering twice, or unregistering
 when nothing is registered, is a no-op rather than an error.  Blender's add-on machinery can
@@ -14,13 +16,14 @@ call them out of step (a failed enable followed by a disable, a reload during de
 import bpy
 from bpy.app.handlers import persistent
 
-from . import live, operators, panels, plot, properties, session
+from . import guard, live, operators, panels, plot, preferences, properties, session
 from . import principled
 
 # Registration order matters: the PropertyGroups must exist before the PointerProperty that
 # uses them; unregistration runs in reverse.
 _classes = (
     *properties.classes,
+    *preferences.classes,
     *operators.classes,
     *panels.classes,
     *principled.classes,
@@ -29,11 +32,13 @@ _classes = (
 
 # ``persistent``: Blender drops non-persistent handlers when a file is loaded.
 @persistent
+@guard.guarded("the undo update")
 def _on_undo_redo(*_args):
     live.after_undo()
 
 
 @persistent
+@guard.guarded("loading the file's edits")
 def _on_load(*_args):
     live.after_load()
 

@@ -21,7 +21,7 @@ Tests and scripts (no event loop, so no timers) call :func:`flush` themselves.
 
 from __future__ import annotations
 
-import traceback
+import math
 from contextlib import contextmanager
 
 import bpy
@@ -31,8 +31,8 @@ from ..core import presets as core_presets
 from ..core.controlspace import coordinates
 from ..core.editing import colour_adjusted, edit
 from ..core.ratings import ATTRIBUTES
-from . import nodes, plot, session
-from .properties import N_COMPONENTS, PATH_LENGTH
+from . import guard, nodes, plot, session
+from .properties import N_COMPONENTS, N_LAB, PATH_LENGTH
 
 #: Delay between the first slider change and the solve; later changes within it are coalesced.
 DEBOUNCE_S = 0.04
@@ -94,6 +94,7 @@ def pending() -> set[str]:
     return set(_pending)
 
 
+@guard.guarded("the live update")
 def _tick():
     # From the timer, never block on loading a space: load it in the background and come back.
     flush(load=False, with_plot=False)
@@ -127,6 +128,7 @@ def _flush_one(material, load: bool) -> bool:
     if props.space_kind == 'NONE':
         return False
     try:
+        check_stored(props)
         loaded = session.cached(session.space_file(props))
         if loaded is None:
             if not load:
@@ -135,11 +137,8 @@ def _flush_one(material, load: bool) -> bool:
             loaded = session.for_material(props)
         update(material, loaded)
         return True
-    except (session.SpaceError, KeyError, ValueError) as exc:
-        _set_status(props, str(exc).strip("'\""))
     except Exception as exc:  # a timer must never raise: Blender would print it and drop the timer
-        traceback.print_exc()
-        _set_status(props, f"update failed: {exc}")
+        _set_status(props, guard.message(exc, "the update"))
     return False
 
 
@@ -177,15 +176,66 @@ def _set_status(props, message: str) -> None:
 # State on the material
 
 
+class StoredStateError(ValueError):
+    """The edit state stored on a material (``lab``, ``solved``) is not what this add-on writes."""
+
+
+#: The stored arrays checked by :func:`stored_state_problem`: (property, length, what it is in words).
+_STORED = (("lab", N_LAB, "Lab"), ("solved", len(ATTRIBUTES), "slider values"))
+
+
+def stored_state_problem(props) -> str | None:
+    """Why the material's stored ``lab`` / ``solved`` cannot be used, in one line; None when they can.
+
+    Read from the raw ID properties, before anything reads them through RNA: RNA reads an array of
+    the wrong length or type as zeros (and Blender then drops it), which would restart the edit from
+    Lab 0 and report "target reached". A missing array on an edited material is a problem too (that
+    is what a dropped one looks like afterwards). Only meaningful once a space is chosen.
+    """
+    if props.space_kind == 'NONE':
+        return None
+    for key, size, what in _STORED:
+        raw = props.get(key)
+        if raw is None:
+            problem = "is missing"
+        elif not hasattr(raw, "typecode"):
+            problem = f"is a {type(raw).__name__}, not {size} numbers"
+        elif raw.typecode not in "fd":
+            problem = f"holds {'integers' if raw.typecode == 'i' else 'values of another type'}, not {size} numbers"
+        elif len(raw) != size:
+            problem = f"has {len(raw)} values instead of {size}"
+        elif not np.all(np.isfinite(np.asarray(raw.to_list(), dtype=np.float64))):
+            problem = "holds NaN or infinity"
+        else:
+            continue
+        start = f"from {props.source}" if props.source else "again"
+        return (f"the stored {what} of material {props.id_data.name!r} {problem} (saved by another version "
+                f"or changed by a script); press Reset to start {start}")
+    return None
+
+
+def check_stored(props) -> None:
+    """Raise :class:`StoredStateError` when :func:`stored_state_problem` finds one."""
+    problem = stored_state_problem(props)
+    if problem is not None:
+        raise StoredStateError(problem)
+
+
 def current_lab(props) -> np.ndarray:
-    """The stored per-component Lab (5, 3), before the colour controls."""
+    """The stored per-component Lab (5, 3), before the colour controls; checked first (:func:`check_stored`)."""
+    check_stored(props)
     return np.asarray(props.lab, dtype=np.float64).reshape(N_COMPONENTS, 3)
+
+
+def hue_shift_deg(props) -> float:
+    """The hue shift in degrees, as the core takes it (the property is an angle, stored in radians)."""
+    return math.degrees(props.hue_shift)
 
 
 def effective_lab(props, space, lab: np.ndarray | None = None) -> np.ndarray:
     """The Lab (5, 3) that is rendered: the stored one with lightness, hue shift and saturation applied."""
     lab = current_lab(props) if lab is None else lab
-    return colour_adjusted(space.basis, lab, props.hue_shift, props.saturation, props.lightness)
+    return colour_adjusted(space.basis, lab, hue_shift_deg(props), props.saturation, props.lightness)
 
 
 def pending_targets(props, space) -> dict[str, float]:
@@ -375,7 +425,7 @@ def apply_preset(material, loaded, preset) -> None:
     with writing():
         props.source = preset.source
         props.space_fingerprint, props.space_label = loaded.fingerprint, space.label
-        props.hue_shift = preset.recipe.hue_shift_deg
+        props.hue_shift = math.radians(preset.recipe.hue_shift_deg)
         props.saturation = preset.recipe.saturation
         props.lightness = preset.recipe.lightness
         props.path.clear()
@@ -404,7 +454,7 @@ def preset_from_state(material, loaded, name: str, description: str = ""):
         "reached": bool(props.reached),
         "at_boundary": bool(props.at_boundary),
     }
-    recipe = core_presets.Recipe(targets, {}, float(props.hue_shift), float(props.saturation),
+    recipe = core_presets.Recipe(targets, {}, hue_shift_deg(props), float(props.saturation),
                                  float(props.lightness))
     return core_presets.Preset(name, props.source, recipe, space.score_kind, description, result)
 
@@ -429,6 +479,10 @@ def after_undo() -> None:
         props = material.perceptual
         if not props.applied:
             continue
+        problem = stored_state_problem(props)
+        if problem is not None:
+            _set_status(props, problem)
+            continue
         loaded = session.cached(session.space_file(props))
         if loaded is None:
             if has_pending(props):
@@ -437,7 +491,7 @@ def after_undo() -> None:
         try:
             update(material, loaded)
         except Exception as exc:  # a handler must not raise either
-            _set_status(props, str(exc))
+            _set_status(props, guard.message(exc, "the undo update"))
     plot.flush()
 
 
@@ -452,6 +506,10 @@ def after_load() -> None:
     plot.clear()
     for material in _edited_materials():
         props = material.perceptual
+        problem = stored_state_problem(props)
+        if problem is not None:
+            _set_status(props, problem)
+            continue
         if has_pending(props):
             schedule(material)
         elif not bpy.app.background and session.cached(session.space_file(props)) is None:

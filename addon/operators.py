@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
@@ -34,12 +35,77 @@ def user_presets_dir() -> Path:
 
 
 def preset_files() -> list[tuple[str, Path]]:
-    """``(group, path)`` of every preset: the shipped ones ("Shipped"), then the user's ("Yours")."""
+    """``(group, path)`` of every preset: the shipped ones ("Shipped"), then the user's ("Yours").
+
+    Only regular files: a folder or a FIFO named ``*.json`` in a presets folder is skipped, because
+    opening a FIFO blocks until something writes to it, and the menu reads every file it lists.
+    """
     out = []
     for group, folder in (("Shipped", SHIPPED_PRESETS), ("Yours", user_presets_dir())):
         if folder.is_dir():
-            out.extend((group, p) for p in sorted(folder.glob("*.json")))
+            out.extend((group, p) for p in sorted(folder.glob("*.json")) if p.is_file())
     return out
+
+
+#: Largest preset file the menu reads for its label (presets are a few KB).
+_MAX_PRESET_BYTES = 1 << 20
+_SPACE_WORDS = {"human": "human-rated", "predicted": "predicted", "any": "any space"}
+
+
+@dataclass(frozen=True)
+class PresetInfo:
+    """What the presets menu needs from a preset file, without validating all of it."""
+
+    name: str
+    space: str  # "human", "predicted", "any", or "?" when unreadable
+    source: str
+    error: str | None = None
+
+
+_preset_info_cache: dict[tuple, PresetInfo] = {}
+
+
+def preset_info(path: Path) -> PresetInfo:
+    """Name, space kind and starting material of a preset file (cached by size and time); never raises."""
+    path = Path(path)
+    try:
+        stat = path.stat()
+        key = (str(path), stat.st_mtime_ns, stat.st_size)
+        if key in _preset_info_cache:
+            return _preset_info_cache[key]
+        if not path.is_file():
+            return PresetInfo(path.stem, "?", "", "not a file")
+        if stat.st_size > _MAX_PRESET_BYTES:
+            info = PresetInfo(path.stem, "?", "", f"larger than {_MAX_PRESET_BYTES >> 20} MB, not a preset")
+        else:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(data, dict):
+                raise ValueError("not a JSON object")
+            name, space, source = data.get("name"), data.get("space", "any"), data.get("source")
+            info = PresetInfo(name if isinstance(name, str) and name else path.stem,
+                              space if space in _SPACE_WORDS else "?", source if isinstance(source, str) else "",
+                              None if space in _SPACE_WORDS else f"unknown space kind {space!r}")
+    except (OSError, ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        return PresetInfo(path.stem, "?", "", f"not a readable preset ({type(exc).__name__})")
+    _preset_info_cache[key] = info
+    return info
+
+
+def preset_fit(info: PresetInfo, loaded) -> str | None:
+    """Why the preset cannot be applied in ``loaded``'s space, in a few words; None when it can.
+
+    ``loaded`` None (no space in memory yet): only an unreadable preset is refused.
+    """
+    if info.error:
+        return info.error
+    if loaded is None:
+        return None
+    kind = loaded.space.score_kind
+    if info.space not in ("any", kind):
+        return f"for a {_SPACE_WORDS[info.space]} space"
+    if info.source not in loaded.space.library_names:
+        return f"needs {info.source!r}, not in this library"
+    return None
 
 
 def _undo_push(message: str) -> None:
@@ -73,7 +139,7 @@ def _edit_space(operator, material):
 _waiters: dict[str, set[str]] = {}  # job key -> materials to bind when it ends
 
 
-def _acquire_space(material, key: str, label: str, kind: str, work) -> None:
+def _acquire_space(material, key: str, label: str, kind: str, work, steps: int | None = None) -> None:
     """Run ``work(job) -> LoadedSpace`` as a job; bind every material that asked for it to the result."""
     _waiters.setdefault(key, set()).add(material.name_full)
 
@@ -87,11 +153,15 @@ def _acquire_space(material, key: str, label: str, kind: str, work) -> None:
                 with live.writing():
                     target.perceptual.status = job.error
             else:
-                live.bind_space(target, job.result, kind)
+                _bind_result(target, job, kind)
         if names and not job.error:
             _undo_push(label)
 
-    session.start(key, label, work, on_done)
+    session.start(key, label, work, on_done, steps)
+
+
+def _bind_result(target, job, kind: str) -> None:
+    live.bind_space(target, job.result, kind, str(job.result.path) if kind == 'FILE' else "")
 
 
 class APPEARANCE_OT_use_builtin_space(_MaterialOperator, Operator):
@@ -120,14 +190,16 @@ not rated by people. Built once on first use (about a minute), then cached"""
             job.report("preparing the baker")
             return session.add(space, path)
 
-        _acquire_space(material, "builtin", "Built-in space", 'BUILTIN', work)
+        # 4 log lines: tabulating, scores, fitting, built (see core.spaces.build_default_space).
+        _acquire_space(material, "builtin", "Built-in space", 'BUILTIN', work, steps=4)
         self.report({'INFO'}, "Preparing the built-in space in the background")
         return {'FINISHED'}
 
 
 class APPEARANCE_OT_use_human_space(_MaterialOperator, Operator):
-    """Edit with the human-rated control space of Serrano et al. 2016. Built from the public data, \
-which is downloaded first (with Online Access enabled) unless it is already on this computer"""
+    """Edit with the human-rated control space of Serrano et al. 2016: the one built here, else a \
+human-rated file you loaded or listed in the preferences, else built from the public data (downloaded \
+first, with Allow Online Access on, unless it is already on this computer)"""
 
     bl_idname = "appearance.use_human_space"
     bl_label = "Human-Rated Space"
@@ -147,11 +219,22 @@ which is downloaded first (with Online Access enabled) unless it is already on t
             _acquire_space(material, "human", "Human-rated space", 'HUMAN', lambda job: session.load(path))
             self.report({'INFO'}, "Loading the human-rated space in the background")
             return {'FINISHED'}
+        other = session.human_rated_file()  # e.g. built with `python -m core build-space`, loaded before
+        if other is not None:
+            loaded = session.cached(other)
+            if loaded is not None:
+                live.bind_space(material, loaded, 'FILE', str(other))
+                self.report({'INFO'}, f"Using {loaded.space.label} from {other.name}")
+                return {'FINISHED'}
+            _acquire_space(material, "human-file:" + str(other), f"Loading {other.name}", 'FILE',
+                           lambda job: session.load(other))
+            self.report({'INFO'}, f"Loading the human-rated space from {other.name} in the background")
+            return {'FINISHED'}
         root = _local_upstream()
         if root is None and not bpy.app.online_access:
-            self.report({'ERROR'}, "The human-rated space needs the public data: allow Online Access "
-                        "(Preferences > System > Network) to download it, or set "
-                        f"{data.ENV_VAR} to a folder that holds {' and '.join(_UPSTREAM)}")
+            self.report({'ERROR'}, "The human-rated space needs the public data: turn on "
+                        f"{session.ONLINE_ACCESS} to download it, set {data.ENV_VAR} to a folder that holds "
+                        f"{' and '.join(_UPSTREAM)}, or load a space built with `python -m core build-space`")
             return {'CANCELLED'}
 
         def work(job):
@@ -160,7 +243,8 @@ which is downloaded first (with Online Access enabled) unless it is already on t
             found = root
             if found is None:
                 def progress(done, total, label):
-                    job.report(f"downloading {label}", done / total if total else None)
+                    job.report(f"downloading {label} ({done >> 20} of {total >> 20} MB)" if total
+                               else f"downloading {label}", done / total if total else None)
 
                 found = data.resolve_data_dir(_UPSTREAM, allow_download=True, cache_dir=session.user_dir("upstream"),
                                               progress=progress, cancel=job.cancel)
@@ -169,7 +253,8 @@ which is downloaded first (with Online Access enabled) unless it is already on t
             space.save(path)
             return session.add(space, path)
 
-        _acquire_space(material, "human", "Human-rated space", 'HUMAN', work)
+        # 5 log lines: evaluating, scores, fitting, extending, built (see core.spaces.build_human_space).
+        _acquire_space(material, "human", "Human-rated space", 'HUMAN', work, steps=5)
         self.report({'INFO'}, "Getting the human-rated space in the background (press Cancel to stop)")
         return {'FINISHED'}
 
@@ -188,13 +273,15 @@ def _local_upstream() -> Path | None:
 
 
 class APPEARANCE_OT_load_space(_MaterialOperator, Operator):
-    """Edit with a control space from a file (.npz written by `python -m core build-space`)"""
+    """Edit with a control space from a file (.npz written by `python -m core build-space`); the file is \
+added to the list of spaces in the add-on's preferences"""
 
     bl_idname = "appearance.load_space"
     bl_label = "Load Space from File"
     bl_options = {'REGISTER', 'UNDO'}
 
-    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'SKIP_SAVE'})
+    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'SKIP_SAVE'},
+                             description="The control-space .npz file to edit with")
     filter_glob: StringProperty(default="*.npz", options={'HIDDEN'})
 
     def invoke(self, context, event):
@@ -205,7 +292,9 @@ class APPEARANCE_OT_load_space(_MaterialOperator, Operator):
         material = active_material(context)
         path = Path(bpy.path.abspath(self.filepath)) if self.filepath else None
         if path is None or not path.is_file():
-            self.report({'ERROR'}, f"Control space file not found: {self.filepath or '(none given)'}")
+            what = "is not a file" if path is not None and path.exists() else "not found"
+            self.report({'ERROR'}, f"Control space file {what}: {self.filepath or '(none given)'}; expected "
+                        f"{session.SPACE_FILE_EXPECTED}")
             return {'CANCELLED'}
         try:
             loaded = session.load(path)
@@ -213,6 +302,7 @@ class APPEARANCE_OT_load_space(_MaterialOperator, Operator):
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
         live.bind_space(material, loaded, 'FILE', self.filepath)
+        session.remember(path)
         self.report({'INFO'}, f"Using {loaded.space.label}")
         return {'FINISHED'}
 
@@ -224,7 +314,8 @@ class APPEARANCE_OT_cancel_job(Operator):
     bl_label = "Cancel"
     bl_options = {'REGISTER'}
 
-    key: StringProperty(name="Job", default="", options={'SKIP_SAVE'})
+    key: StringProperty(name="Job", default="", options={'SKIP_SAVE'},
+                        description="Which job to stop (empty: every running job)")
 
     def execute(self, context):
         if not session.cancel(self.key or None):
@@ -259,7 +350,8 @@ class APPEARANCE_OT_choose_source(_MaterialOperator, Operator):
     bl_options = {'REGISTER', 'UNDO'}
     bl_property = "source"
 
-    source: EnumProperty(name="Material", items=_library_items)
+    source: EnumProperty(name="Material", items=_library_items,
+                         description="The library material to start the edit from")
 
     def invoke(self, context, event):
         context.window_manager.invoke_search_popup(self)
@@ -347,8 +439,10 @@ class APPEARANCE_OT_save_preset(_MaterialOperator, Operator):
     bl_label = "Save Preset"
     bl_options = {'REGISTER'}  # writes a file, changes no Blender data
 
-    name: StringProperty(name="Name", default="My preset")
-    description: StringProperty(name="Description", default="")
+    name: StringProperty(name="Name", default="My preset",
+                         description="Name shown in the presets menu (also names the file)")
+    description: StringProperty(name="Description", default="",
+                                description="A sentence saying what the preset does (optional)")
 
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
@@ -379,7 +473,8 @@ class APPEARANCE_OT_load_preset(_MaterialOperator, Operator):
     bl_label = "Load Preset"
     bl_options = {'REGISTER', 'UNDO'}
 
-    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'SKIP_SAVE'})
+    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'SKIP_SAVE'},
+                             description="The preset .json file to apply")
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
 
     def invoke(self, context, event):
@@ -395,6 +490,9 @@ class APPEARANCE_OT_load_preset(_MaterialOperator, Operator):
         if loaded is None:
             return {'CANCELLED'}
         path = bpy.path.abspath(self.filepath)
+        if Path(path).exists() and not Path(path).is_file():  # a FIFO would block the read forever
+            self.report({'ERROR'}, f"Preset {path} is not a file (a folder or a pipe); pick a .json preset")
+            return {'CANCELLED'}
         try:
             preset = core_presets.load(path, attributes=loaded.space.attributes)
             live.apply_preset(material, loaded, preset)
@@ -422,7 +520,7 @@ class APPEARANCE_OT_save_asset(_MaterialOperator, Operator):
         name="Thumbnail",
         items=(('BLENDER', "Blender Preview", "Blender's own material preview (needs a GPU)"),
                ('CYCLES', "Cycles Render", "Render the material on a sphere under an HDRI with Cycles")),
-        default='BLENDER')
+        default='BLENDER', description="How the asset's thumbnail is made")
     hdri_path: StringProperty(name="HDRI", subtype='FILE_PATH', default="",
                               description="Equirectangular HDRI for the Cycles thumbnail (empty: a bundled one)")
 
@@ -452,12 +550,9 @@ class APPEARANCE_OT_save_asset(_MaterialOperator, Operator):
 
 
 def preset_label(path: Path) -> str:
-    """The menu label of a preset file: its ``name`` field, or the file name if it cannot be read."""
-    try:
-        name = json.loads(path.read_text(encoding="utf-8")).get("name")
-    except (OSError, ValueError, AttributeError):
-        name = None
-    return name if isinstance(name, str) and name else path.stem
+    """The menu label of a preset file: its ``name`` and the kind of space it is for (never raises)."""
+    info = preset_info(path)
+    return info.name if info.space == "?" else f"{info.name} ({_SPACE_WORDS[info.space]})"
 
 
 classes = (

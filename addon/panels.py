@@ -14,10 +14,9 @@ from bpy.types import Menu, Panel
 
 # Relative import: Blender loads the repository root as a package, so the core is a sibling
 # sub-package (``bl_ext.<repo>.perceptual_materials.core``), never a top-level ``core``.
-from .. import core
 from ..core.ratings import ATTRIBUTE_LABELS
 from . import live, plot, session
-from .operators import preset_files, preset_label
+from .operators import preset_files, preset_fit, preset_info, preset_label
 from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 
 _SPACE_ICONS = {'BUILTIN': 'PACKAGE', 'HUMAN': 'COMMUNITY', 'FILE': 'FILE'}
@@ -25,11 +24,11 @@ _SPACE_ICONS = {'BUILTIN': 'PACKAGE', 'HUMAN': 'COMMUNITY', 'FILE': 'FILE'}
 
 def _draw_jobs(layout) -> None:
     for job in session.jobs():
+        layout.label(text=job.label, icon='SORTTIME')
         row = layout.row(align=True)
-        if job.fraction is None:
-            row.label(text=job.message, icon='SORTTIME')
-        else:
-            row.progress(factor=job.fraction, type='BAR', text=job.message)
+        # Always a bar (UILayout.progress, Blender 4.0+): the fraction comes from the job's steps or
+        # download, and the text (with the seconds elapsed) changes while a long step runs.
+        row.progress(factor=job.fraction or 0.0, type='BAR', text=job.text)
         row.operator("appearance.cancel_job", text="", icon='CANCEL').key = job.key
     if session.last_message and not session.jobs():
         layout.label(text=session.last_message, icon='INFO')
@@ -43,8 +42,9 @@ def _draw_first_run(layout) -> None:
     row = box.row()
     row.operator("appearance.use_human_space", text="Download Human-Rated Space", icon='URL')
     if not bpy.app.online_access:
-        box.label(text="Downloading needs Online Access (Preferences > System)", icon='INFO')
+        box.label(text="Downloading needs " + session.ONLINE_ACCESS, icon='INFO')
     box.operator("appearance.load_space", text="Load Space from File", icon='FILE_FOLDER')
+    box.label(text="All spaces: Preferences > Add-ons > Perceptual Materials")
 
 
 def _draw_space(layout, props, loaded) -> None:
@@ -60,13 +60,15 @@ def _draw_space(layout, props, loaded) -> None:
     row = box.row(align=True)
     row.operator("appearance.use_builtin_space", text="Built-in", icon='PACKAGE')
     row.operator("appearance.use_human_space", text="Human", icon='COMMUNITY')
-    row.operator("appearance.load_space", text="", icon='FILE_FOLDER')
+    row.operator("appearance.load_space", text="From File", icon='FILE_FOLDER')
 
 
 def _draw_source(layout, props) -> None:
+    """Where the edit starts: a library material (searchable), then Reset and Revert / Apply."""
     row = layout.row(align=True)
     row.label(text=f"Start: {props.source or '-'}", icon='MATERIAL')
     row.operator("appearance.choose_source", text="", icon='VIEWZOOM')
+    # Other starting points (e.g. "Start from this material", addon/start.py) go here, one row each.
     row = layout.row(align=True)
     row.operator("appearance.reset", icon='LOOP_BACK')
     if props.applied:
@@ -101,7 +103,7 @@ def _draw_attributes(layout, props, loaded) -> None:
 
 def _draw_colour(layout, props) -> None:
     header, body = layout.panel("appearance_colour", default_closed=False)
-    header.label(text="Colour")
+    header.label(text="Base Color")
     if body is not None:
         col = body.column(align=True)
         col.prop(props, "hue_shift")
@@ -116,8 +118,8 @@ def _draw_plot(layout, material, props) -> None:
         return
     body.prop(props, "active_attribute", text="")
     row = body.row(align=True)
-    row.prop(props, "plot_x", text="")
-    row.prop(props, "plot_y", text="")
+    row.prop(props, "plot_x", text="Horizontal")
+    row.prop(props, "plot_y", text="Vertical")
     image = plot.preview(material)
     if image is not None:
         # icon_id is 0 without a GPU (background mode); the call is kept so the layout is the same.
@@ -159,7 +161,6 @@ def draw_editor(layout, context) -> None:
             _draw_colour(layout, props)
             _draw_plot(layout, material, props)
             _draw_presets(layout)
-    layout.label(text=f"Core {core.__version__}")
 
 
 class AppearancePanelMixin:
@@ -209,12 +210,19 @@ class APPEARANCE_PT_material(Panel):
 
 
 class APPEARANCE_MT_presets(Menu):
-    """Presets shipped with the extension and the user's own."""
+    """Presets shipped with the extension and the user's own.
+
+    Each label names the kind of space the preset is for. With the material's space loaded, presets
+    that cannot apply in it (made for the other kind of space, or starting from a material its
+    library lacks) are listed greyed out with the reason, so nothing in the menu fails when picked.
+    """
 
     bl_label = "Presets"
 
     def draw(self, context):
         layout = self.layout
+        material = active_material(context)
+        loaded = session.cached(session.space_file(material.perceptual)) if material is not None else None
         group = None
         files = preset_files()
         for name, path in files:
@@ -223,7 +231,13 @@ class APPEARANCE_MT_presets(Menu):
                     layout.separator()
                 layout.label(text=name)
                 group = name
-            layout.operator("appearance.load_preset", text=preset_label(path)).filepath = str(path)
+            reason = preset_fit(preset_info(path), loaded)
+            if reason is None:
+                layout.operator("appearance.load_preset", text=preset_label(path)).filepath = str(path)
+            else:
+                row = layout.row()
+                row.enabled = False
+                row.label(text=f"{preset_label(path)}: {reason}")
         if not files:
             layout.label(text="No presets yet")
         layout.separator()

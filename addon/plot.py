@@ -20,11 +20,15 @@ import bpy.utils.previews
 import numpy as np
 
 from ..core.controlspace import coordinates
+from . import guard
+from .properties import N_COMPONENTS
 
 #: Side of the plot in pixels.
 SIZE = 64
 _DELAY_S = 0.15
 _MARGIN = 0.06  # of the hull's extent, on each side
+#: Most path points drawn (the newest); the material keeps no more than this (properties.PATH_LENGTH).
+PATH_POINTS = 64
 #: Colour ramp stops (viridis: purple, blue, teal, green, yellow) as display (sRGB) values: a preview
 #: image stores display bytes, with no colour management between it and the screen.
 _RAMP = np.array([[0.267, 0.005, 0.329], [0.231, 0.322, 0.545], [0.129, 0.569, 0.549],
@@ -33,7 +37,8 @@ _RAMP = np.array([[0.267, 0.005, 0.329], [0.231, 0.322, 0.545], [0.129, 0.569, 0
 
 def ramp(values: np.ndarray) -> np.ndarray:
     """Display RGB (..., 3) of values (...) in [0, 1] (clipped) on the plot's colour ramp."""
-    t = np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0) * (len(_RAMP) - 1)
+    # NaN would become an arbitrary index below; callers paint non-finite values themselves.
+    t = np.clip(np.nan_to_num(np.asarray(values, dtype=np.float64), nan=0.0), 0.0, 1.0) * (len(_RAMP) - 1)
     i = np.minimum(t.astype(np.intp), len(_RAMP) - 2)
     f = (t - i)[..., None]
     return (1.0 - f) * _RAMP[i] + f * _RAMP[i + 1]
@@ -52,7 +57,51 @@ def _to_pixels(points: np.ndarray, extent: np.ndarray, size: int) -> np.ndarray:
     return (points - extent[:, 0]) / (extent[:, 1] - extent[:, 0]) * size - 0.5
 
 
+def _clip_segments(a: np.ndarray, b: np.ndarray, lo: float, hi: float):
+    """Clip segments ``a[i] -> b[i]`` (n, 2) to the square [lo, hi]^2 (Liang-Barsky, vectorised).
+
+    Returns the clipped ends (n, 2) each and a mask (n,) of the segments with a part inside.
+    Segments with a non-finite end are dropped (their direction is undefined).
+    """
+    with np.errstate(all="ignore"):
+        d = b - a
+        keep = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(d), axis=1)
+        t0, t1 = np.zeros(len(a)), np.ones(len(a))
+        for axis in (0, 1):
+            # The part inside satisfies p t <= q for both (p, q) pairs of this axis.
+            for p, q in ((-d[:, axis], a[:, axis] - lo), (d[:, axis], hi - a[:, axis])):
+                r = q / np.where(p == 0, 1.0, p)
+                keep &= ~((p == 0) & (q < 0))  # parallel to this side and outside it
+                t0 = np.where(p < 0, np.maximum(t0, r), t0)
+                t1 = np.where(p > 0, np.minimum(t1, r), t1)
+        keep &= t0 <= t1
+        return a + t0[:, None] * d, a + t1[:, None] * d, keep
+
+
+def _polyline(rgb: np.ndarray, points: np.ndarray, colour) -> None:
+    """Draw the polyline through pixel positions ``points`` (n, 2) into ``rgb`` (size, size, 3).
+
+    Each segment is clipped to the image first and then sampled at a fixed number of points (twice
+    the image side), so the work is O(n x size) whatever the coordinates: a point at 2e4 costs no
+    more than one inside the plot.
+    """
+    size = rgb.shape[0]
+    if len(points) < 2:
+        return
+    a, b, keep = _clip_segments(points[:-1], points[1:], -1.0, float(size))
+    if not keep.any():
+        return
+    t = np.linspace(0.0, 1.0, 2 * size + 2)[None, :, None]
+    samples = np.rint(a[keep, None, :] + t * (b[keep] - a[keep])[:, None, :]).reshape(-1, 2)
+    inside = np.all((samples >= 0) & (samples < size), axis=1)
+    col, row = samples[inside].astype(np.intp).T
+    rgb[row, col] = colour
+
+
 def _disc(rgb: np.ndarray, centre, radius: float, colour) -> None:
+    """Paint a disc (pixel units); nothing when the centre is not finite or the disc is off the image."""
+    if not np.all(np.isfinite(centre)):
+        return
     rows, cols = np.ogrid[: rgb.shape[0], : rgb.shape[1]]
     inside = (cols - centre[0]) ** 2 + (rows - centre[1]) ** 2 <= radius**2
     rgb[inside] = colour
@@ -82,13 +131,18 @@ def slice_pixels(space, x: np.ndarray, attribute: str, axes: tuple[int, int] = (
                  path: np.ndarray | None = None, size: int = SIZE) -> np.ndarray:
     """RGBA display pixels (size, size, 4) float32, bottom row first, of the slice plot (module docstring).
 
-    ``x`` (5,) is the current point, ``attribute`` a key of the space's functionals, ``axes`` the two
-    coordinates spanned (horizontal, vertical), ``path`` (n, 5) earlier points, oldest first.
+    ``x`` (5,) is the current point (finite; ValueError otherwise), ``attribute`` a key of the space's
+    functionals, ``axes`` the two coordinates spanned (horizontal, vertical), ``path`` (n, 5) earlier
+    points, oldest first. Far-away and non-finite path points cost no more than near ones: the path is
+    clipped to the plot (at most :data:`PATH_POINTS` points), non-finite ones are skipped, and a current
+    point outside the plot is not drawn.
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1)
     ax, ay = int(axes[0]), int(axes[1])
     if ax == ay:
         raise ValueError(f"the plot needs two different axes, got {ax} twice")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("the slice plot needs a finite current point; press Reset to start again")
     extent = slice_extent(space, (ax, ay))
     centres = (np.arange(size) + 0.5) / size
     u = extent[0, 0] + centres * (extent[0, 1] - extent[0, 0])
@@ -99,17 +153,14 @@ def slice_pixels(space, x: np.ndarray, attribute: str, axes: tuple[int, int] = (
     model = space.functionals[attribute]
     i = space.attributes.index(attribute)
     lo, hi = space.functionals.lo_[i], space.functionals.hi_[i]
-    values = (model.predict(grid) - lo) / (hi - lo)
-    rgb = ramp(values).reshape(size, size, 3)
+    with np.errstate(all="ignore"):  # far from every centre the normalised RBFs are 0 / 0
+        values = ((model.predict(grid) - lo) / (hi - lo)).reshape(size, size)
+    rgb = ramp(values)
+    rgb[~np.isfinite(values)] = 0.5  # grey: the functional has no value there
     rgb[~_inside_hull(space.hull, x, ax, ay, u, v)] *= 0.35
     if path is not None and len(path) > 1:
-        p = _to_pixels(np.asarray(path, dtype=np.float64)[:, [ax, ay]], extent, size)
-        for a, c in zip(p[:-1], p[1:], strict=True):
-            n = int(np.ceil(np.abs(c - a).max())) + 1
-            for t in np.linspace(0.0, 1.0, n):
-                col, row = np.rint(a + t * (c - a)).astype(int)
-                if 0 <= col < size and 0 <= row < size:
-                    rgb[row, col] = 0.8
+        points = np.asarray(path, dtype=np.float64).reshape(len(path), -1)[-PATH_POINTS:, [ax, ay]]
+        _polyline(rgb, _to_pixels(points, extent, size), 0.8)
     here = _to_pixels(x[[ax, ay]][None, :], extent, size)[0]
     _disc(rgb, here, 3.2, 0.0)
     _disc(rgb, here, 2.2, 1.0)
@@ -170,13 +221,22 @@ def schedule(material) -> None:
         bpy.app.timers.register(_tick, first_interval=_DELAY_S)
 
 
+def _material_status(text: str, material, *_args) -> None:
+    """Show a failure of ``material``'s plot on its status line (the :mod:`.guard` ``show`` hook)."""
+    material.perceptual.status = f"slice plot: {text}"
+
+
+@guard.guarded("the slice plot")
 def _tick():
     flush()
     return None
 
 
 def flush() -> int:
-    """Recompute the pending plots whose spaces are loaded; returns how many were drawn."""
+    """Recompute the pending plots whose spaces are loaded; returns how many were drawn.
+
+    A plot that fails says so on its material's status line; the others are still drawn.
+    """
     from . import session
 
     names = sorted(_pending)
@@ -186,26 +246,35 @@ def flush() -> int:
     drawn = 0
     for name in names:
         material = bpy.data.materials.get(name)
-        if material is None:
-            continue
-        loaded = session.cached(session.space_file(material.perceptual))
-        if loaded is not None and update(material, loaded.space):
+        if material is not None and _flush_one(material, session):
             drawn += 1
     if drawn:
         session.redraw()
     return drawn
 
 
+@guard.guarded("the slice plot", show=_material_status, fallback=lambda: False)
+def _flush_one(material, session) -> bool:
+    loaded = session.cached(session.space_file(material.perceptual))
+    return loaded is not None and update(material, loaded.space)
+
+
 def update(material, space) -> bool:
     """Draw the material's plot now from its stored state; False when the state has no point yet."""
     if _previews is None:
         return False
+    from .live import current_lab
+
     props = material.perceptual
     attribute = props.active_attribute
     if attribute not in space.attributes:
         attribute = space.attributes[0]
-    lab = np.asarray(props.lab, dtype=np.float64).reshape(-1, 3)
-    path = np.array([p.x[:] for p in props.path]) if len(props.path) else None
+    lab = current_lab(props)  # raises StoredStateError (a ValueError) when the stored Lab is damaged
+    path = None
+    if len(props.path) > 1:  # one bulk read; a script may have stored more points than the UI keeps
+        flat = np.empty(len(props.path) * N_COMPONENTS)
+        props.path.foreach_get("x", flat)
+        path = flat.reshape(-1, N_COMPONENTS)[-PATH_POINTS:]
     axes = (int(props.plot_x), int(props.plot_y))
     if axes[0] == axes[1]:
         axes = (axes[0], (axes[0] + 1) % len(lab))

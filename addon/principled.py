@@ -196,8 +196,11 @@ def bind(material, node, path) -> dict:
     props.functionals_path = str(path)
     props.node_name = node.name
     provenance = space.provenance or {}
-    source = str(provenance.get("source", "unknown source"))  # a space's label already says its score kind
-    props.source_label = source if "(" in source else f"{source} ({provenance.get('scores', '?')} scores)"
+    # The source reads "library of <space label>", and a space's label already says its score kind;
+    # the panel says "Fitted to the library of: <space name> (...)", so only the name is kept here.
+    source = str(provenance.get("source", "unknown source")).removeprefix("library of ")
+    scores = {"human": "rated by people", "predicted": "predicted"}.get(provenance.get("scores"), "unknown scores")
+    props.source_label = f"{source.partition(' (')[0]} ({scores})"
     _store(props, space, params)
     props.enabled = True
     props.status = "Sliders show predicted attributes of the node's current values"
@@ -400,7 +403,7 @@ def draw_principled(layout, context) -> None:
         return
     box = layout.box()
     box.label(text="Attributes predicted from the active space's scores", icon='INFO')
-    box.label(text=f"Fitted to: {props.source_label}")
+    box.label(text=f"Fitted to the library of: {props.source_label}")
     row = layout.row(align=True)
     row.label(text=f"Node: {props.node_name}", icon='NODE')
     row.operator("appearance.principled_enable", text="", icon='FILE_REFRESH')

@@ -15,6 +15,8 @@ deterministic, so :mod:`.live` can finish the edit after an undo, a redo or a fi
 same state the timer would have.
 """
 
+import math
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -28,6 +30,7 @@ from bpy.props import (
 from bpy.types import PropertyGroup
 
 from ..core.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
+from . import guard
 
 #: The sliders as the paper groups them: (panel heading, attribute keys).
 ATTRIBUTE_GROUPS = (
@@ -49,7 +52,7 @@ SPACE_KINDS = (
     ('HUMAN', "Human-rated", "The space of Serrano et al. 2016, built from public human ratings"),
     ('FILE', "File", "A control space loaded from a .npz file"),
 )
-_AXES = tuple((str(i), f"L{i + 1}", f"Coordinate {i + 1}: L of principal component {i + 1} / 100")
+_AXES = tuple((str(i), f"L{i + 1}", f"Coordinate {i + 1}: lightness L of principal component {i + 1}, / 100")
               for i in range(N_COMPONENTS))
 
 
@@ -66,8 +69,14 @@ def active_material(context):
     return getattr(obj, "active_material", None) if obj is not None else None
 
 
+def _status(text: str, props, *_args) -> None:
+    """Show a failed ``update`` callback on the material's status line (the :mod:`.guard` hook)."""
+    props.status = text
+
+
 def _attribute_update(name):
     """The ``update`` callback of one slider: hand the change to :mod:`.live` (which debounces it)."""
+    @guard.guarded(f"the {name} slider", show=_status)
     def update(self, context):
         from . import live  # deferred: live imports this module
 
@@ -75,12 +84,14 @@ def _attribute_update(name):
     return update
 
 
+@guard.guarded("the colour controls", show=_status)
 def _colour_update(self, context):
     from . import live
 
     live.on_colour_changed(self.id_data)
 
 
+@guard.guarded("the slice plot settings", show=_status)
 def _plot_update(self, context):
     from . import plot
 
@@ -90,13 +101,15 @@ def _plot_update(self, context):
 class PerceptualPathPoint(PropertyGroup):
     """One point of the edit path: control-space coordinates (the five L / 100)."""
 
-    x: FloatVectorProperty(name="Coordinates", size=N_COMPONENTS, options=set())
+    x: FloatVectorProperty(name="Coordinates", size=N_COMPONENTS, options=set(),
+                           description="Control-space coordinates of this point: the five L / 100")
 
 
 class PerceptualMaterialProperties(PropertyGroup):
     """Perceptual-editing state of one material (see the module docstring)."""
 
-    space_kind: EnumProperty(name="Control Space", items=SPACE_KINDS, default='NONE', options=set())
+    space_kind: EnumProperty(name="Control Space", items=SPACE_KINDS, default='NONE', options=set(),
+                             description="Which control space the sliders of this material edit in")
     space_path: StringProperty(
         name="Control Space File",
         description="File holding the perceptual control space (PCA basis and attribute mappings)",
@@ -114,9 +127,11 @@ class PerceptualMaterialProperties(PropertyGroup):
                              description="Per-component CIELab (5 x L, a, b) before the colour controls")
     solved: FloatVectorProperty(name="Solved", size=len(ATTRIBUTES), options=set(),
                                 description="Slider values the stored Lab was solved for")
+    # An angle: Blender shows degrees and stores radians; live.hue_shift_deg gives the core its degrees.
     hue_shift: FloatProperty(
-        name="Hue Shift", description="Rotate the hue of every component's colour, in degrees",
-        default=0.0, min=-180.0, max=180.0, step=100, precision=1, options=set(), update=_colour_update)
+        name="Hue Shift", description="Rotate the hue of every component's colour (an angle, -180° to 180°)",
+        subtype='ANGLE', default=0.0, min=-math.pi, max=math.pi, precision=1, options=set(),
+        update=_colour_update)
     saturation: FloatProperty(
         name="Saturation", description="Scale the saturation of every component (1 keeps it, 0 greys it out)",
         default=1.0, min=0.0, soft_max=2.0, max=10.0, precision=3, options=set(), update=_colour_update)
@@ -126,7 +141,8 @@ class PerceptualMaterialProperties(PropertyGroup):
                     "it). Moves the attributes too, above all Bright",
         default=1.0, min=0.05, soft_min=0.25, soft_max=2.0, max=20.0, precision=3, options=set(),
         update=_colour_update)
-    path: CollectionProperty(type=PerceptualPathPoint, name="Edit Path")
+    path: CollectionProperty(type=PerceptualPathPoint, name="Edit Path",
+                             description="Points of the last edits, oldest first, drawn in the slice plot")
     reached: BoolProperty(name="Reached", default=True, options=set(),
                           description="The last edit met every target")
     at_boundary: BoolProperty(name="At Boundary", default=False, options=set(),
@@ -135,9 +151,12 @@ class PerceptualMaterialProperties(PropertyGroup):
         name="Plotted Attribute", description="Attribute whose functional the slice plot shows",
         items=tuple((a, ATTRIBUTE_LABELS[a], ATTRIBUTE_TOOLTIPS[a]) for a in ATTRIBUTES),
         default="glossy", options=set(), update=_plot_update)
-    plot_x: EnumProperty(name="Horizontal Axis", items=_AXES, default="0", options=set(), update=_plot_update)
-    plot_y: EnumProperty(name="Vertical Axis", items=_AXES, default="1", options=set(), update=_plot_update)
-    node_group: PointerProperty(name="Lookup Node Group", type=bpy.types.ShaderNodeTree, options=set())
+    plot_x: EnumProperty(name="Horizontal Axis", items=_AXES, default="0", options=set(), update=_plot_update,
+                         description="Control-space coordinate along the slice plot's horizontal axis")
+    plot_y: EnumProperty(name="Vertical Axis", items=_AXES, default="1", options=set(), update=_plot_update,
+                         description="Control-space coordinate along the slice plot's vertical axis")
+    node_group: PointerProperty(name="Lookup Node Group", type=bpy.types.ShaderNodeTree, options=set(),
+                                description="The node group (with its lookup texture) that renders the edited look")
     applied: BoolProperty(name="Applied", default=False, options=set(),
                           description="The material currently renders the edited look")
     status: StringProperty(name="Status", options=set(), description="Last message of the live update")

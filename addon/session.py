@@ -19,21 +19,31 @@ data may be changed. Without an event loop (background mode, tests) :func:`wait`
 
 from __future__ import annotations
 
+import json
 import os
 import threading
-import traceback
+import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
+import numpy as np
 
 from ..core.artifact import ArtifactError
+from ..core.controlspace import KIND as SPACE_KIND
 from ..core.controlspace import ControlSpace
+from . import guard
 
 #: The extension's package (``bl_ext.<repo>.<id>``): this module is ``<package>.addon.session``.
 _PACKAGE = __package__.rpartition(".")[0]
 HUMAN_SPACE_FILE = "human-space.npz"
 _POLL_S = 0.2
+#: Where Blender's network switch is, named the same way in every message.
+ONLINE_ACCESS = "Preferences > System > Network > Allow Online Access"
+#: What a control-space file is, in a user's words (for messages about a wrong file).
+SPACE_FILE_EXPECTED = ("a control space: a .npz file written by `python -m core build-space` or saved by this "
+                       "add-on")
 
 
 class SpaceError(Exception):
@@ -132,14 +142,63 @@ def load(path) -> LoadedSpace:
         if key in _cache:
             return _cache[key]
         if not path.is_file():
-            raise SpaceError(f"control space file not found: {path}")
+            what = "is not a file" if path.exists() else "not found"
+            raise SpaceError(f"control space file {what}: {path}; expected {SPACE_FILE_EXPECTED}")
+        if not _is_zip(path):
+            raise SpaceError(f"cannot read the control space {path.name}: it is not {SPACE_FILE_EXPECTED}")
         try:
             space = ControlSpace.load(path)
         except (ArtifactError, OSError, ValueError, KeyError) as exc:
-            raise SpaceError(f"cannot read the control space {path}: {exc}") from exc
+            detail = guard.message(exc).removeprefix(f"{path}: ")
+            raise SpaceError(f"cannot read the control space {path.name}: {detail}") from exc
+        except MemoryError as exc:
+            raise SpaceError(f"cannot read the control space {path.name}: not enough memory") from exc
         loaded = LoadedSpace(space, CoefficientBaker(space.basis), path, space.fingerprint())
         _cache[key] = loaded
         return loaded
+
+
+def _is_zip(path: Path) -> bool:
+    """Whether ``path`` starts like a zip archive (every .npz does); False when it cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(4) in (b"PK\x03\x04", b"PK\x05\x06")
+    except OSError:
+        return False
+
+
+#: Largest header member read by :func:`peek`: a space's header is a few hundred KB at most.
+_MAX_HEADER_BYTES = 16 << 20
+
+
+def peek(path) -> dict:
+    """Label and score kind of the space in ``path`` from its header alone (no arrays are read).
+
+    Returns ``{"label": str, "scores": "human" | "predicted" | "?", "error": str | None}``; a file
+    that is not a control space gives its reason in ``error`` instead of raising. Cheap enough to
+    list spaces in the preferences: one small zip member.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return {"label": path.name, "scores": "?", "error": "not found" if not path.exists() else "not a file"}
+    if not _is_zip(path):
+        return {"label": path.name, "scores": "?", "error": f"not {SPACE_FILE_EXPECTED}"}
+    try:
+        with zipfile.ZipFile(path) as archive:
+            info = archive.getinfo("__header__.npy")
+            if info.file_size > _MAX_HEADER_BYTES:
+                raise ValueError("its header is implausibly large")
+            with archive.open(info) as f:
+                raw = np.lib.format.read_array(f, allow_pickle=False)
+        header = json.loads(raw.tobytes().decode("utf-8"))
+        provenance = header["meta"]["provenance"]
+        scores = provenance.get("scores", "?")
+        name = str(provenance.get("name", path.stem))
+    except (KeyError, OSError, ValueError, TypeError, zipfile.BadZipFile, UnicodeDecodeError, AttributeError) as exc:
+        return {"label": path.name, "scores": "?", "error": f"not a readable control space ({guard.message(exc)})"}
+    if header.get("kind") != SPACE_KIND:
+        return {"label": path.name, "scores": "?", "error": f"holds a {header.get('kind')!r}, not a control space"}
+    return {"label": name, "scores": scores if scores in ("human", "predicted") else "?", "error": None}
 
 
 def add(space: ControlSpace, path) -> LoadedSpace:
@@ -174,6 +233,112 @@ def clear() -> None:
 
 
 # ------------------------------------------------------------------------------------------------
+# The spaces known to the add-on (listed in its preferences)
+
+
+def preferences():
+    """The add-on's preferences (:class:`.preferences.PerceptualPreferences`), or None when not enabled."""
+    addon = bpy.context.preferences.addons.get(_PACKAGE)
+    return getattr(addon, "preferences", None) if addon is not None else None
+
+
+def remember(path) -> None:
+    """Add a space file to the list in the preferences (once per resolved path); no-op without them."""
+    prefs = preferences()
+    if prefs is None or path is None:
+        return
+    key = _key(path)
+    if key in {_key(bpy.path.abspath(f.path)) for f in prefs.space_files} or key in (
+            _key(builtin_space_path()), _key(human_space_path())):
+        return
+    prefs.space_files.add().path = str(path)
+
+
+def forget(path) -> int:
+    """Remove ``path`` from the preferences' list of space files; returns how many entries went."""
+    prefs = preferences()
+    if prefs is None:
+        return 0
+    key = _key(path)
+    doomed = [i for i, f in enumerate(prefs.space_files) if _key(bpy.path.abspath(f.path)) == key]
+    for i in reversed(doomed):
+        prefs.space_files.remove(i)
+    return len(doomed)
+
+
+@dataclass
+class KnownSpace:
+    """One entry of the list of spaces: where it is, what it is, and whether it can be used now."""
+
+    kind: str  # 'BUILTIN', 'HUMAN' or 'FILE' (the material's space_kind when chosen)
+    path: Path
+    label: str  # the space's name
+    scores: str  # "human" (rated by people), "predicted" or "?" (unreadable)
+    state: str  # "loaded", "on disk", or why it cannot be used yet
+
+    @property
+    def rated(self) -> str:
+        """Rated or predicted, in words."""
+        return {"human": "rated by people", "predicted": "predicted by a model"}.get(self.scores, "unknown")
+
+
+_peeked: dict[tuple, dict] = {}
+
+
+def _peek_cached(path: Path) -> dict:
+    try:
+        stat = path.stat()
+        key = (_key(path), stat.st_mtime_ns, stat.st_size)
+    except OSError:
+        return peek(path)
+    if key not in _peeked:
+        _peeked[key] = peek(path)
+    return _peeked[key]
+
+
+def _describe(kind: str, path: Path, default_label: str, default_scores: str, missing: str) -> KnownSpace:
+    loaded = cached(path)
+    if loaded is not None:
+        name = loaded.space.provenance.get("name", loaded.space.label.partition(" (")[0])
+        return KnownSpace(kind, path, str(name), loaded.space.score_kind, "loaded")
+    if not path.is_file():
+        return KnownSpace(kind, path, default_label, default_scores, missing)
+    info = _peek_cached(path)
+    if info["error"]:
+        return KnownSpace(kind, path, info["label"], info["scores"], info["error"])
+    return KnownSpace(kind, path, info["label"], info["scores"], "on disk")
+
+
+def known_spaces() -> list[KnownSpace]:
+    """Every space the add-on knows: the built-in one, the human-rated one, and the files loaded or listed.
+
+    Files come from the preferences' list (files loaded in the panel, or added there, e.g. a space
+    built with ``python -m core build-space``) and from the spaces loaded in this session.
+    """
+    out = [_describe('BUILTIN', builtin_space_path(), "Built-in library", "predicted",
+                     "built on first use (about a minute, offline)"),
+           _describe('HUMAN', human_space_path(), "Serrano et al. 2016", "human",
+                     "not on this computer yet: download or build it")]
+    seen = {_key(k.path) for k in out}
+    prefs = preferences()
+    files = [Path(bpy.path.abspath(f.path)) for f in prefs.space_files if f.path] if prefs is not None else []
+    files += [loaded.path for loaded in list(_cache.values())]
+    for path in files:
+        if _key(path) not in seen:
+            seen.add(_key(path))
+            out.append(_describe('FILE', path, path.name, "?", "not found" if not path.exists() else "not a file"))
+    return out
+
+
+def human_rated_file() -> Path | None:
+    """A usable human-rated space from a file (loaded or listed), for "Human" when none is built; or None."""
+    for known in known_spaces()[2:]:
+        if known.scores == "human" and known.state in ("loaded", "on disk"):
+            return known.path
+    return None
+
+
+# ------------------------------------------------------------------------------------------------
 # Background jobs
 
 
@@ -187,12 +352,19 @@ class Job:
     ``work(job)`` returns the result; it may call :meth:`report` and should call :meth:`check` (or
     watch :attr:`cancel`) to stop early. Afterwards exactly one of :attr:`result` / :attr:`error` is
     set (``error`` is a one-line message; :attr:`cancelled` tells a cancellation apart).
+
+    Progress: :meth:`report` sets a message and a fraction; :meth:`log` (the core builders' ``log``)
+    counts steps, and with ``steps`` (the number of log lines the work is expected to write) each
+    step moves the bar on. :attr:`text` adds the elapsed time, so the line changes while a long
+    step runs.
     """
 
-    def __init__(self, key: str, label: str, work, on_done=None):
+    def __init__(self, key: str, label: str, work, on_done=None, steps: int | None = None):
         self.key, self.label = key, label
         self.message = label
         self.fraction: float | None = None
+        self.steps, self.done_steps = steps, 0
+        self.started = time.monotonic()
         self.cancel = threading.Event()
         self.result = None
         self.error: str | None = None
@@ -210,9 +382,23 @@ class Job:
         self.fraction = None if fraction is None else min(max(float(fraction), 0.0), 1.0)
 
     def log(self, message: str) -> None:
-        """:meth:`report` a step and stop here if cancelled: the ``log`` callback for core builders."""
-        self.report(message)
+        """:meth:`report` a step and stop here if cancelled: the ``log`` callback for core builders.
+
+        With ``steps`` set, the fraction is the share of steps finished (kept below 1 until the end).
+        Indented lines are details of the step before and do not count.
+        """
+        if not message.startswith(" "):
+            self.done_steps += 1
+        fraction = None
+        if self.steps:
+            fraction = min(max(self.done_steps - 1, 0) / self.steps, 0.99)
+        self.report(message.strip(), fraction if fraction is not None else self.fraction)
         self.check()
+
+    @property
+    def text(self) -> str:
+        """The progress line: the message and the seconds since the job started."""
+        return f"{self.message} ({time.monotonic() - self.started:.0f} s)"
 
     def check(self) -> None:
         """Raise :class:`JobCancelled` when the job was cancelled."""
@@ -229,13 +415,11 @@ class Job:
             self.result = self._work(self)
         except JobCancelled as exc:
             self.error, self.cancelled = str(exc), True
-        except Exception as exc:  # reported in the panel and the console, never raised into Blender
+        except Exception as exc:  # shown in the panel (traceback in debug mode), never raised into Blender
             from ..core.data import DownloadCancelled
 
             self.cancelled = isinstance(exc, DownloadCancelled)
-            self.error = f"{self.label}: {exc}"
-            if not self.cancelled:
-                traceback.print_exc()
+            self.error = f"{self.label}: {guard.message(exc, self.label)}"
 
     def finish(self) -> None:
         """Run ``on_done`` (main thread only); its errors become :attr:`error`."""
@@ -244,8 +428,7 @@ class Job:
         try:
             self._on_done(self)
         except Exception as exc:
-            self.error = f"{self.label}: {exc}"
-            traceback.print_exc()
+            self.error = f"{self.label}: {guard.message(exc, self.label)}"
 
 
 _jobs: dict[str, Job] = {}
@@ -253,13 +436,13 @@ _jobs: dict[str, Job] = {}
 last_message = ""
 
 
-def start(key: str, label: str, work, on_done=None) -> Job:
-    """Start ``work`` as job ``key`` (or return the one with that key already running)."""
+def start(key: str, label: str, work, on_done=None, steps: int | None = None) -> Job:
+    """Start ``work`` as job ``key`` (or return the one with that key already running); see :class:`Job`."""
     global last_message
     job = _jobs.get(key)
     if job is not None:
         return job
-    job = Job(key, label, work, on_done)
+    job = Job(key, label, work, on_done, steps)
     _jobs[key] = job
     last_message = ""
     job._thread.start()
@@ -281,6 +464,11 @@ def cancel(key: str | None = None) -> int:
     return len(selected)
 
 
+def _poll_again() -> float | None:
+    return _POLL_S if _jobs else None
+
+
+@guard.guarded("checking the background jobs", fallback=_poll_again)
 def poll() -> float | None:
     """Timer callback: finish the jobs whose threads ended and redraw; keeps running while jobs run."""
     global last_message
@@ -293,7 +481,7 @@ def poll() -> float | None:
         if job.error:
             print(f"Perceptual Materials: {job.error}")
     redraw()
-    return _POLL_S if _jobs else None
+    return _poll_again()
 
 
 def wait(timeout: float | None = None) -> None:

@@ -215,7 +215,7 @@ def test_enable_reads_the_node_params(run):
     # Sliders start at the predictions of the node's values; enabling leaves the node alone.
     assert [p["sliders"][a] for a in p["sliders"]] == pytest.approx(p["predicted"], abs=1e-6)
     assert s["node"]["metallic"] == pytest.approx(0.2)
-    assert p["source"].startswith("library of synthetic test space") and "predicted" in p["source"]
+    assert p["source"] == "synthetic test space (predicted)"  # not "library of ... library of ..."
 
 
 def test_metallic_slider_moves_prediction_and_node(run):
