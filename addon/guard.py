@@ -64,6 +64,23 @@ def show_status(text: str) -> None:
     session.redraw()
 
 
+def _call(function, args, kwargs, where: str, show, fallback):
+    """Run ``function(*args, **kwargs)``; on an exception show one line and return ``fallback()`` (or None)."""
+    try:
+        return function(*args, **kwargs)
+    except Exception as exc:
+        text = message(exc, where)
+        try:
+            if show is None:
+                show_status(text)
+            else:
+                show(text, *args, **kwargs)
+        except Exception as inner:  # showing must not raise either (e.g. data already freed)
+            if debug():
+                traceback.print_exception(type(inner), inner, inner.__traceback__, file=sys.stderr)
+        return None if fallback is None else fallback()
+
+
 def guarded(where: str, *, show=None, fallback=None):
     """Decorator: run the function; on an exception show one line (never raise) and return ``fallback()``.
 
@@ -76,15 +93,17 @@ def guarded(where: str, *, show=None, fallback=None):
     def decorate(function):
         @functools.wraps(function)
         def wrapper(*args, **kwargs):
-            try:
-                return function(*args, **kwargs)
-            except Exception as exc:
-                text = message(exc, where)
-                try:
-                    (show or (lambda t, *a, **k: show_status(t)))(text, *args, **kwargs)
-                except Exception as inner:  # showing must not raise either (e.g. data already freed)
-                    if debug():
-                        traceback.print_exception(type(inner), inner, inner.__traceback__, file=sys.stderr)
-                return None if fallback is None else fallback()
+            return _call(function, args, kwargs, where, show, fallback)
         return wrapper
+    return decorate
+
+
+def guarded_update(where: str, *, show=None):
+    """:func:`guarded` for a property's ``update`` callback, which Blender requires to take exactly
+    ``(self, context)`` (it checks the function's argument count, so ``*args`` is refused)."""
+    def decorate(function):
+        @functools.wraps(function)
+        def update(self, context):
+            return _call(function, (self, context), {}, where, show, None)
+        return update
     return decorate

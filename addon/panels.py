@@ -5,7 +5,7 @@ One layout (:func:`draw_editor`) in three places. From top to bottom: which cont
 (and that its attributes are predicted, not rated by people, when they are), the starting material
 with Reset / Revert, the last edit's report, the 14 attribute sliders in the paper's three groups,
 the colour controls, the slice plot, and presets / asset. With no space chosen yet it offers the
-built-in space at once and the human-rated one as a download. Sections are collapsible layout
+built-in space at once and the human-rated one (from a loaded file, local data or a download). Sections are collapsible layout
 panels (``layout.panel``, Blender 4.2+). ``draw`` reads state only: nothing here loads or computes.
 """
 
@@ -40,7 +40,8 @@ def _draw_first_run(layout) -> None:
     box.operator("appearance.use_builtin_space", text="Built-in Space (offline)", icon='PACKAGE')
     box.label(text="Its attributes are predicted, not rated by people")
     row = box.row()
-    row.operator("appearance.use_human_space", text="Download Human-Rated Space", icon='URL')
+    row.operator("appearance.use_human_space", text="Human-Rated Space", icon='COMMUNITY')
+    box.label(text="Uses a file you loaded, else local data, else downloads")
     if not bpy.app.online_access:
         box.label(text="Downloading needs " + session.ONLINE_ACCESS, icon='INFO')
     box.operator("appearance.load_space", text="Load Space from File", icon='FILE_FOLDER')

@@ -76,7 +76,7 @@ def _status(text: str, props, *_args) -> None:
 
 def _attribute_update(name):
     """The ``update`` callback of one slider: hand the change to :mod:`.live` (which debounces it)."""
-    @guard.guarded(f"the {name} slider", show=_status)
+    @guard.guarded_update(f"the {name} slider", show=_status)
     def update(self, context):
         from . import live  # deferred: live imports this module
 
@@ -84,14 +84,14 @@ def _attribute_update(name):
     return update
 
 
-@guard.guarded("the colour controls", show=_status)
+@guard.guarded_update("the colour controls", show=_status)
 def _colour_update(self, context):
     from . import live
 
     live.on_colour_changed(self.id_data)
 
 
-@guard.guarded("the slice plot settings", show=_status)
+@guard.guarded_update("the slice plot settings", show=_status)
 def _plot_update(self, context):
     from . import plot
 

@@ -13,6 +13,8 @@ recorded separately; the tests below check one aspect each.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -22,6 +24,7 @@ pytestmark = pytest.mark.blender
 
 SCRIPT = r'''
 import json
+import math
 import os
 import shutil
 import sys
@@ -193,7 +196,7 @@ def _():
 @step("colour")
 def _():
     before = state()
-    material().perceptual.hue_shift = 40.0
+    material().perceptual.hue_shift = math.radians(40.0)  # an angle property: radians inside Blender
     material().perceptual.saturation = 0.6
     live.flush()
     coloured = state()
@@ -465,7 +468,7 @@ def test_first_run_offers_the_builtin_space_and_the_human_download(ui, panel):
     assert {"appearance.use_builtin_space", "appearance.use_human_space", "appearance.load_space"} <= set(ops)
     text = " ".join(t for t in labels(calls) if t)
     assert "predicted, not rated by people" in text
-    assert "Online Access" in text  # bpy runs offline: the download says what it needs
+    assert "Preferences > System > Network > Allow Online Access" in text  # bpy runs offline: says where to turn it on
     assert drawn_props(calls) == []  # no sliders before there is a space
 
 
@@ -486,7 +489,8 @@ def test_human_space_without_online_access_says_how_to_get_it(ui):
     assert bad["online_access"] is False
     assert bad["human_offline"]["returned"] == ["CANCELLED"]
     kind, message = bad["human_offline"]["reports"][0]
-    assert kind == "ERROR" and "Online Access" in message and "MATERIAL_APPEARANCE_DATA" in message
+    assert kind == "ERROR" and "Preferences > System > Network > Allow Online Access" in message
+    assert "MATERIAL_APPEARANCE_DATA" in message and "python -m core build-space" in message
 
 
 def test_operators_without_a_space_cancel_with_an_error(ui):
@@ -546,7 +550,7 @@ def test_colour_controls_change_the_look_but_not_the_attributes(ui):
     assert c["after"]["lab"] == c["before"]["lab"]  # stored Lab is before the colour controls
     assert c["after"]["sliders"] == c["before"]["sliders"]
     assert not np.array_equal(pixels(c["after"]), pixels(c["before"]))
-    assert c["after"]["hue"] == pytest.approx(40.0) and c["after"]["saturation"] == pytest.approx(0.6)
+    assert c["after"]["hue"] == pytest.approx(math.radians(40.0)) and c["after"]["saturation"] == pytest.approx(0.6)
     # Lightness 0.7 darkens the rendered sphere (scales its reflectance), still without moving the sliders.
     assert c["after"]["lightness"] == pytest.approx(0.7) and c["after"]["sliders"] == c["coloured"]["sliders"]
     rgb = {k: pixels(c[k]).reshape(-1, 4)[:, :3].sum() for k in ("coloured", "after")}  # lobe weights
@@ -677,6 +681,12 @@ def test_edit_panels_show_space_sliders_colour_plot_and_presets(ui, panel):
             "appearance.save_asset"} <= set(operators(calls))
     assert calls_of(calls, "template_icon"), "the slice plot is shown"
     assert any(args == ["APPEARANCE_MT_presets"] for args, _ in calls_of(calls, "menu"))
+    # Blender's words, labelled plot axes, a labelled file button, no version label.
+    assert "Base Color" in text and "Colour" not in text
+    assert not any(t and t.startswith("Core ") for t in text)
+    axis_texts = {args[1]: kwargs.get("text") for args, kwargs in calls_of(calls, "prop")}
+    assert axis_texts["plot_x"] == "Horizontal" and axis_texts["plot_y"] == "Vertical"
+    assert any(args == ["appearance.load_space"] and kwargs.get("text") for args, kwargs in calls_of(calls, "operator"))
 
 
 def test_slider_labels_and_tooltips_come_from_the_ratings_module(ui):
