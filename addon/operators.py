@@ -199,7 +199,7 @@ not rated by people. Built once on first use (about a minute), then cached"""
 class APPEARANCE_OT_use_human_space(_MaterialOperator, Operator):
     """Edit with the human-rated control space of Serrano et al. 2016: the one built here, else a \
 human-rated file you loaded or listed in the preferences, else built from the public data (downloaded \
-first, with Allow Online Access on, unless it is already on this computer)"""
+first, with Preferences > System > Network > Allow Online Access on, unless it is already on this computer)"""
 
     bl_idname = "appearance.use_human_space"
     bl_label = "Human-Rated Space"

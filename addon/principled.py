@@ -36,7 +36,7 @@ from bpy.props import (
 from bpy.types import Operator, Panel, PropertyGroup
 
 from ..core.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
-from . import session
+from . import guard, session
 from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 
 #: Sockets of the Principled BSDF read on enable (Blender 4+ / 5.0 names) and the params they give.
@@ -232,7 +232,12 @@ def on_slider(material, name: str) -> None:
                     f"{ATTRIBUTE_LABELS[name]}: {values.get(name, 0.0):.2f} is as far as a Principled BSDF goes")
 
 
+def _show_status(text: str, props, *_args) -> None:
+    props.status = text
+
+
 def _slider_update(name):
+    @guard.guarded_update(f"the Principled {name} slider", show=_show_status)  # a failure is a status line
     def update(self, context):
         on_slider(self.id_data, name)
     return update
