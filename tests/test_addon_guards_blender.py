@@ -271,7 +271,16 @@ def _():
 @step("descriptions")
 def _():
     missing, checked = [], []
-    structs = [getattr(bpy.types, name).bl_rna for name in dir(bpy.types) if name.startswith("Perceptual")]
+    # The add-on's property groups, found from where they hang (material, preferences) and from each other.
+    groups, todo = {}, [bpy.types.Material.bl_rna.properties[n].fixed_type
+                        for n in ("perceptual", "perceptual_principled")] + [session.preferences().bl_rna]
+    while todo:
+        struct = todo.pop()
+        if struct.identifier not in groups:
+            groups[struct.identifier] = struct
+            todo += [p.fixed_type for p in struct.properties if p.type in {'POINTER', 'COLLECTION'}
+                     and p.fixed_type.identifier.startswith("Perceptual")]
+    structs = list(groups.values())
     # An operator's own properties live on its properties struct, not on the operator type.
     structs += [getattr(bpy.ops.appearance, name).get_rna_type() for name in dir(bpy.ops.appearance)]
     for struct in structs:
