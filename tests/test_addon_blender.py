@@ -245,7 +245,7 @@ def test_draw_with_active_material(lifecycle, panel):
     calls = lifecycle["steps"]["draw"]["material:" + panel]
     texts = label_texts(calls)
     assert "PM Test Material" in texts, texts
-    assert any(t and t.startswith("Core ") for t in texts), texts
+    assert not any(t and t.startswith("Core ") for t in texts), texts  # no version label (issue 14)
     assert {"appearance.use_builtin_space", "appearance.use_human_space", "appearance.load_space"} <= set(
         operators(calls))
 
@@ -256,15 +256,8 @@ def test_draw_without_active_material(lifecycle, panel, case):
     calls = lifecycle["steps"]["draw"][case + ":" + panel]
     texts = label_texts(calls)
     assert "No active material" in texts, texts
-    assert any(t and t.startswith("Core ") for t in texts), texts
+    assert not any(t and t.startswith("Core ") for t in texts), texts
     assert props(calls) == []
-
-
-def test_core_version_label_matches_core(lifecycle):
-    from core import __version__
-
-    texts = label_texts(lifecycle["steps"]["draw"]["material:APPEARANCE_PT_main"])
-    assert "Core " + __version__ in texts
 
 
 def test_shader_editor_panel_polls_shader_trees_only(lifecycle):
