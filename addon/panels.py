@@ -4,9 +4,10 @@
 One layout (:func:`draw_editor`) in three places. From top to bottom: which control space is active
 (and that its attributes are predicted, not rated by people, when they are), the starting material
 with Reset / Revert, the last edit's report, the 14 attribute sliders in the paper's three groups,
-the colour controls, the slice plot, and presets / asset. With no space chosen yet it offers the
-built-in space at once and the human-rated one (from a loaded file, local data or a download). Sections are collapsible layout
-panels (``layout.panel``, Blender 4.2+). ``draw`` reads state only: nothing here loads or computes.
+the Base Color controls, the slice plot, and presets / asset. With no space chosen yet it offers the
+built-in space at once and the human-rated one (from a loaded file, local data or a download).
+Sections are collapsible layout panels (``layout.panel``, Blender 4.2+). ``draw`` reads state only:
+nothing here loads or computes (the presets menu reads each preset's few header fields, cached).
 """
 
 import bpy
