@@ -36,7 +36,7 @@ from bpy.props import (
 from bpy.types import Operator, Panel, PropertyGroup
 
 from ..core.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
-from . import session
+from . import guard, session
 from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 
 #: Sockets of the Principled BSDF read on enable (Blender 4+ / 5.0 names) and the params they give.
@@ -196,8 +196,11 @@ def bind(material, node, path) -> dict:
     props.functionals_path = str(path)
     props.node_name = node.name
     provenance = space.provenance or {}
-    source = str(provenance.get("source", "unknown source"))  # a space's label already says its score kind
-    props.source_label = source if "(" in source else f"{source} ({provenance.get('scores', '?')} scores)"
+    # The source reads "library of <space label>", and a space's label already says its score kind;
+    # the panel says "Fitted to the library of: <space name> (...)", so only the name is kept here.
+    source = str(provenance.get("source", "unknown source")).removeprefix("library of ")
+    scores = {"human": "rated by people", "predicted": "predicted"}.get(provenance.get("scores"), "unknown scores")
+    props.source_label = f"{source.partition(' (')[0]} ({scores})"
     _store(props, space, params)
     props.enabled = True
     props.status = "Sliders show predicted attributes of the node's current values"
@@ -229,7 +232,12 @@ def on_slider(material, name: str) -> None:
                     f"{ATTRIBUTE_LABELS[name]}: {values.get(name, 0.0):.2f} is as far as a Principled BSDF goes")
 
 
+def _show_status(text: str, props, *_args) -> None:
+    props.status = text
+
+
 def _slider_update(name):
+    @guard.guarded_update(f"the Principled {name} slider", show=_show_status)  # a failure is a status line
     def update(self, context):
         on_slider(self.id_data, name)
     return update
@@ -400,7 +408,7 @@ def draw_principled(layout, context) -> None:
         return
     box = layout.box()
     box.label(text="Attributes predicted from the active space's scores", icon='INFO')
-    box.label(text=f"Fitted to: {props.source_label}")
+    box.label(text=f"Fitted to the library of: {props.source_label}")
     row = layout.row(align=True)
     row.label(text=f"Node: {props.node_name}", icon='NODE')
     row.operator("appearance.principled_enable", text="", icon='FILE_REFRESH')
