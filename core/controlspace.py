@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifact import ArtifactError, load_npz, save_npz
+from .artifact import ArtifactError, load_npz, one_line, save_npz
 from .functionals import AttributeFunctionals
 from .hull import Hull, gibbs_sample
 from .inverse import StackedFunctionals
@@ -142,22 +142,34 @@ class ControlSpace:
 
     @classmethod
     def load(cls, path: str | Path) -> "ControlSpace":
-        """Read a space written by :meth:`save`; every part is validated and the fingerprint checked."""
-        schema = {"library.coefficients": ("f", 3), "hull.A": ("f", 2), "hull.b": ("f", 1), "hull.points": ("f", 2),
-                  "basis.components": ("f", 2), "functionals.centers": ("f", 3)}
-        meta, arrays = load_npz(path, KIND, FORMAT_VERSION, schema)
+        """Read a space written by :meth:`save`; every part is validated and the fingerprint checked.
+
+        Raises :class:`ArtifactError` (one line naming the file and the fix) for anything damaged or foreign.
+        """
+        meta, arrays = load_npz(path, KIND, FORMAT_VERSION, _SCHEMA, optional=_OPTIONAL, extra=False)
+        rebuild = "rebuild it with `python -m core build-space`"
+        for key, expected in (("basis", dict), ("library_names", list), ("provenance", dict)):
+            if not isinstance(meta.get(key), expected):
+                raise ArtifactError(f"{path}: header field {key!r} is missing or not a JSON {expected.__name__}; {rebuild}")
+        if not all(isinstance(name, str) for name in meta["library_names"]):
+            raise ArtifactError(f"{path}: header field 'library_names' must hold strings; {rebuild}")
+        basis = PCSpace.from_parts(meta["basis"], _section(arrays, "basis"), source=str(path))
         try:
-            basis = PCSpace.from_parts(meta["basis"], _section(arrays, "basis"), source=str(path))
             hull = Hull.from_arrays(_section(arrays, "hull"))
             parts = _section(arrays, "functionals")
             for key in [k for k in parts if k.endswith(".nan")]:
                 mask = parts.pop(key)
+                if key[:-4] not in parts or mask.shape != parts[key[:-4]].shape:
+                    raise ValueError(f"mask {key!r} does not match its array")
                 parts[key[:-4]] = np.where(mask, np.nan, parts[key[:-4]])
             functionals = AttributeFunctionals.from_arrays(parts)
+            if functionals.n_features_in_ != hull.points_.shape[1]:
+                raise ValueError(f"functionals take {functionals.n_features_in_} coordinates, the hull has "
+                                 f"{hull.points_.shape[1]}")
             space = cls(basis, hull, functionals, tuple(meta["library_names"]), arrays["library.coefficients"],
                         meta["provenance"])
-        except (KeyError, ValueError) as exc:
-            raise ArtifactError(f"{path}: invalid control space ({exc}); rebuild it with `python -m core build-space`") from exc
+        except (KeyError, ValueError, TypeError, IndexError, AttributeError, OverflowError) as exc:
+            raise ArtifactError(f"{path}: invalid control space ({one_line(exc)[:300]}); {rebuild}") from None
         if space.fingerprint() != meta.get("fingerprint"):
             raise ArtifactError(f"{path}: contents do not match the fingerprint in its header (corrupt or edited)")
         return space
@@ -175,6 +187,20 @@ class ControlSpace:
             "provenance": self.provenance,
             "fingerprint": self.fingerprint(),
         }
+
+
+#: Every array of a saved space: (dtype kinds, ndim). The functionals' ``.nan`` masks are optional.
+_SCHEMA = {
+    **{f"basis.{name}": spec for name, spec in PCSpace._SCHEMA.items()},
+    "hull.points": ("f", 2), "hull.vertices": ("iu", 1), "hull.A": ("f", 2), "hull.b": ("f", 1),
+    "functionals.attributes": ("U", 1), "functionals.n_centers": ("iu", 1), "functionals.beta": ("f", 1),
+    "functionals.ridge": ("f", 1), "functionals.normalize": ("b", 1), "functionals.bias": ("b", 1),
+    "functionals.random_state": ("iu", 0), "functionals.cv": ("iu", 0), "functionals.centers": ("f", 3),
+    "functionals.weights": ("f", 2), "functionals.intercept": ("f", 1), "functionals.cv_mse": ("f", 1),
+    "functionals.lo": ("f", 1), "functionals.hi": ("f", 1),
+    "library.coefficients": ("f", 3),
+}
+_OPTIONAL = {"functionals.centers.nan": ("b", 3), "functionals.weights.nan": ("b", 2)}
 
 
 def _section(arrays: dict, prefix: str) -> dict:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifact import atomic_path
+from .artifact import atomic_path, open_regular_file
 from .errors import CoreError
 from .grid import N_CELLS, SHAPE
 
@@ -75,17 +75,24 @@ def _location(flat: int, shape: tuple[int, ...], channel_axis: int) -> str:
 def read_binary(path: str | os.PathLike) -> MerlTable:
     """Read a MERL ``.binary`` file into a :class:`MerlTable` (values in 1/sr, unmeasured cells masked).
 
-    Raises ``FileNotFoundError`` if ``path`` does not exist, and :class:`MerlFormatError` naming the file
-    and the problem for a wrong header, a wrong file size, or NaN/infinite samples.
+    Raises ``FileNotFoundError`` (a :class:`.artifact.MissingFileError`) if ``path`` does not exist, and
+    :class:`MerlFormatError` naming the file and the problem for a folder or FIFO, a wrong header, a
+    file size that does not match the header's dimensions, NaN/infinite samples, or samples beyond
+    float32 range (they would turn into infinity in every float32 computation downstream). The size is
+    checked before any sample is read.
     """
     path = Path(path)
-    with open(path, "rb") as f:
+
+    def error(message: str) -> MerlFormatError:
+        return MerlFormatError(path, message.split(": ", 1)[1] if message.startswith(f"{path}: ") else message)
+
+    with open_regular_file(path, "a MERL .binary file", error) as f:
         size = os.fstat(f.fileno()).st_size
         if size == 0:
             raise MerlFormatError(path, f"empty file (0 bytes); {_VALID}")
         if size < HEADER_BYTES:
             raise MerlFormatError(path, f"{size} bytes, too short for the {HEADER_BYTES}-byte header; {_VALID}")
-        header = np.frombuffer(f.read(HEADER_BYTES), dtype="<i4")
+        header = np.frombuffer(_read_exactly(f, HEADER_BYTES, path), dtype="<i4")
         dims = tuple(int(d) for d in header)
         if dims != SHAPE:
             # A byte-swapped header is the one mistake worth naming: the samples would be garbage too.
@@ -99,19 +106,35 @@ def read_binary(path: str | os.PathLike) -> MerlTable:
                 f"{kind}: expected {FILE_BYTES} bytes, found {size} ({abs(size - FILE_BYTES)} "
                 f"{'missing' if size < FILE_BYTES else 'extra'}); {_VALID}",
             )
-        raw = np.fromfile(f, dtype="<f8", count=3 * N_CELLS)
-    if raw.size != 3 * N_CELLS:  # the file shrank between the size check and the read
-        raise MerlFormatError(path, f"truncated while reading: got {raw.size} of {3 * N_CELLS} samples")
+        try:
+            raw = np.frombuffer(_read_exactly(f, 3 * N_CELLS * 8, path), dtype="<f8")
+        except MemoryError:
+            raise MerlFormatError(path, f"the {FILE_BYTES}-byte table does not fit in memory") from None
     planes = raw.reshape(3, *SHAPE)
     bad = ~np.isfinite(planes)
     if bad.any():
         first = _location(int(np.flatnonzero(bad)[0]), planes.shape, channel_axis=0)
         raise MerlFormatError(path, f"{int(bad.sum())} NaN or infinite samples, the first at {first}")
+    huge = planes * RGB_SCALE[:, None, None, None] > _FLOAT32_MAX  # negative numbers only mark "unmeasured"
+    if huge.any():
+        first = _location(int(np.flatnonzero(huge)[0]), planes.shape, channel_axis=0)
+        raise MerlFormatError(path, f"{int(huge.sum())} samples beyond float32 range, the first at {first}")
     measured = ~(planes < 0).any(axis=0)
     # Multiply in C order so the result is (theta_h, theta_d, phi_d, RGB) contiguous, not channel planes.
     values = np.multiply(np.moveaxis(planes, 0, -1), RGB_SCALE, order="C")
     values[~measured] = 0.0
     return MerlTable(values, measured)
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _read_exactly(f, n: int, path: Path) -> bytes:
+    """``n`` bytes from ``f``; a file that shrank since its size was checked is reported as truncated."""
+    data = f.read(n)
+    if len(data) != n:
+        raise MerlFormatError(path, f"truncated while reading: got {len(data)} of {n} bytes")
+    return data
 
 
 def _check_arguments(values: np.ndarray, measured: np.ndarray) -> None:

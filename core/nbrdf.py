@@ -13,14 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CoreError
+from .artifact import ArtifactError, one_line, open_regular_file
 from .grid import SHAPE, merl_grid
 
 _LAYERS = ("dense_1", "dense_2", "dense_3")
 _SHAPES = ((6, 21), (21, 21), (21, 3))
 
 
-class NbrdfFormatError(CoreError, ValueError):
+class NbrdfFormatError(ArtifactError):
     """An ``.h5`` file is not a neural MERL reconstruction of the expected architecture."""
 
 
@@ -68,30 +68,52 @@ class NeuralBRDF:
 def load(path: str | Path) -> NeuralBRDF:
     """Read the weights of one neural reconstruction from its Keras ``.h5`` file.
 
-    Raises :class:`NbrdfFormatError` naming the file and the missing or misshapen dataset.
+    Each dataset's shape and dtype are checked before it is read, and every weight must be finite and
+    within float32 range (the networks' precision). Raises :class:`NbrdfFormatError` naming the file and
+    the missing, misshapen or damaged dataset; a missing file is also a ``FileNotFoundError``.
     """
     import h5py  # Imported here: h5py is only needed when reading upstream files.
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such neural BRDF file")
+    what = "a neural BRDF (.h5) file"
     kernels, biases = [], []
     try:
-        with h5py.File(path, "r") as f:
+        # h5py reads through the Python file object: the open is non-blocking and regular-file checked.
+        with open_regular_file(path, what, NbrdfFormatError) as raw, h5py.File(raw, "r") as f:
             for layer, shape in zip(_LAYERS, _SHAPES):
                 for key, expected, store in (("kernel:0", shape, kernels), ("bias:0", shape[1:], biases)):
-                    name = f"{layer}/{layer}/{key}"
-                    if name not in f:
-                        raise NbrdfFormatError(f"{path}: dataset {name!r} is missing; not a MERL nbrdf file")
-                    array = np.asarray(f[name], dtype=np.float32)
-                    if array.shape != expected:
-                        raise NbrdfFormatError(f"{path}: {name!r} has shape {array.shape}, expected {expected}")
-                    if not np.all(np.isfinite(array)):
-                        raise NbrdfFormatError(f"{path}: {name!r} contains NaN or infinity")
-                    store.append(array)
-    except OSError as exc:
-        raise NbrdfFormatError(f"{path}: not a readable HDF5 file ({exc})") from exc
+                    store.append(_dataset(f, f"{layer}/{layer}/{key}", expected, path))
+    except ArtifactError:  # ours, the missing-file one included (it is also an OSError)
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+        # h5py raises all of these on damaged files (a bad superblock, a broken B-tree, a truncated chunk).
+        raise NbrdfFormatError(f"{path}: not a readable HDF5 file ({one_line(exc)[:200]}); {_REFETCH}") from None
+    except MemoryError:
+        raise NbrdfFormatError(f"{path}: does not fit in memory; {_REFETCH}") from None
     return NeuralBRDF(path.stem, tuple(kernels), tuple(biases))
+
+
+_REFETCH = "download the neural BRDFs again (see README, 'python -m core fetch-data')"
+
+
+def _dataset(f, name: str, expected: tuple, path: Path) -> np.ndarray:
+    """The float32 weights of dataset ``name``, its shape and dtype checked before its bytes are read."""
+    import h5py
+
+    node = f.get(name)
+    if node is None:
+        raise NbrdfFormatError(f"{path}: dataset {name!r} is missing; not a MERL nbrdf file")
+    if not isinstance(node, h5py.Dataset):
+        raise NbrdfFormatError(f"{path}: {name!r} is a {type(node).__name__}, not a dataset; not a MERL nbrdf file")
+    if node.shape != expected:
+        raise NbrdfFormatError(f"{path}: {name!r} has shape {node.shape}, expected {expected}")
+    if node.dtype.kind != "f":
+        raise NbrdfFormatError(f"{path}: {name!r} has dtype {node.dtype}, expected floating-point weights")
+    array = np.asarray(node[()], dtype=np.float64)
+    # Values beyond float32 would become infinity in the float32 networks; NaN and infinity are never weights.
+    if not np.all(np.isfinite(array)) or np.any(np.abs(array) > np.finfo(np.float32).max):
+        raise NbrdfFormatError(f"{path}: {name!r} contains NaN, infinity or values beyond float32 range; {_REFETCH}")
+    return array.astype(np.float32)
 
 
 def list_materials(folder: str | Path) -> list[Path]:

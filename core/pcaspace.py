@@ -13,6 +13,7 @@ Coefficients of one BRDF have shape ``(n_components, 3)``: one (R, G, B) triple 
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from . import colour
 from .artifact import ArtifactError, load_npz, save_npz
-from .grid import N_CELLS, SHAPE, Grid, merl_grid
+from .grid import N_CELLS, SHAPE, Grid, cell_angles, half_diff_to_io, merl_grid
 
 KIND = "pc-space"
 FORMAT_VERSION = 1
@@ -33,6 +34,32 @@ MAX_ANGLE_DEG = 87.0
 # (NOTES.md section 5: the colour transform is not odd-symmetric, so a sign cannot be undone later).
 # `python -m core agreement` re-derives them by searching all 2^5 choices; a test checks they match.
 PAPER_AXIS_SIGNS = (-1, -1, -1, -1, 1)
+
+
+def _cos_weight_of(cells: np.ndarray) -> np.ndarray:
+    """cos(theta_i) cos(theta_o) (float64) at the flat MERL indices ``cells``, as :func:`grid.merl_grid` has it."""
+    th, td, pd = cell_angles()
+    i_h, i_d, i_p = np.unravel_index(cells, SHAPE)
+    wi, wo = half_diff_to_io(th[i_h], td[i_d], pd[i_p])
+    return wi[:, 2] * wo[:, 2]
+
+
+def _check_ranges(space: "PCSpace", fail) -> None:
+    """Values a fitted basis must have: the weights its cells imply, non-negative medians, ordered spectra."""
+    # cos_weight_ is the float32 cast of the grid's weights; 1e-6 relative covers that rounding and a
+    # last-bit difference of cos/sin between libm builds, and is far below any edit worth making.
+    if not np.allclose(space.cos_weight_, _cos_weight_of(space.cells_), rtol=1e-6, atol=1e-9):
+        raise fail("array 'cos_weight' is not cos(theta_i) cos(theta_o) of its cells")
+    if np.any(space.cos_weight_ <= 0):
+        raise fail("array 'cos_weight' must be positive (cells below the horizon are not basis cells)")
+    if np.any(space.median_ < 0):
+        raise fail("array 'median' must be non-negative (a median of reflectance times cosine)")
+    s, ratio = space.singular_values_, space.explained_variance_ratio_
+    if np.any(s < 0) or np.any(np.diff(s) > 1e-9 * max(float(s.max()), 1.0)):
+        raise fail("array 'singular_values' must be non-negative and in decreasing order")
+    # 1e-9 allows the rounding of a float64 sum of ratios; a real ratio cannot exceed 1 at all.
+    if np.any(ratio < 0) or np.any(ratio > 1) or ratio.sum() > 1 + 1e-9:
+        raise fail("array 'explained_variance_ratio' must lie in [0, 1] and sum to at most 1")
 
 
 def basis_cells(grid: Grid | None = None, max_angle_deg: float = MAX_ANGLE_DEG) -> np.ndarray:
@@ -259,8 +286,26 @@ class PCSpace:
     }
 
     def fingerprint(self) -> str:
-        """SHA-256 of the basis arrays: identifies a basis independently of file names."""
+        """SHA-256 of everything a loaded basis computes with: identifies a basis independently of file names.
+
+        Covers ``n_components``, ``eps``, ``eta`` and every array of :attr:`_SCHEMA` (name, dtype, shape
+        and bytes, little-endian), so an edited parameter or array is caught on load. Version 2: version 1
+        (before 2026-12) hashed only cells, median, mean and components; files with such a fingerprint
+        are refused with a message asking for a rebuild.
+        """
         self._check_fitted()
+        h = hashlib.sha256(b"pc-space fingerprint v2\0")
+        h.update(np.array([self.n_components], dtype="<i8").tobytes())
+        h.update(np.array([self.eps, self.eta], dtype="<f8").tobytes())
+        for name in self._SCHEMA:
+            a = np.asarray(getattr(self, name + "_"))
+            a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+            h.update(f"{name}:{a.dtype.str}:{a.shape}\0".encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+    def _legacy_fingerprint(self) -> str:
+        # Version 1 (cells, median, mean, components only); recognised on load to ask for a rebuild.
         h = hashlib.sha256()
         for a in (self.cells_, self.median_, self.mean_, self.components_):
             h.update(np.ascontiguousarray(a).tobytes())
@@ -282,28 +327,62 @@ class PCSpace:
 
     @classmethod
     def from_parts(cls, meta: dict, arrays: dict, source: str = "basis") -> "PCSpace":
-        """Rebuild a basis from :meth:`to_parts` output, checking shapes and the fingerprint.
+        """Rebuild a basis from :meth:`to_parts` output, checking every field, every array and the fingerprint.
 
-        Raises :class:`ArtifactError` mentioning ``source`` (a file name) when anything is inconsistent.
+        Raises :class:`ArtifactError` mentioning ``source`` (a file name) when anything is missing, of the
+        wrong type, shape or range, inconsistent with the rest, or not what the fingerprint records.
         """
-        try:
-            k = int(meta["n_components"])
-            space = cls(n_components=k, eps=float(meta["eps"]), eta=float(meta["eta"]))
-            for name in cls._SCHEMA:
-                setattr(space, name + "_", arrays[name])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ArtifactError(f"{source}: basis is incomplete ({exc})") from exc
+        def fail(problem):
+            return ArtifactError(f"{source}: {problem}; rebuild the basis (see README) or point to another file")
+
+        if not isinstance(meta, dict):
+            raise fail(f"basis header is a JSON {type(meta).__name__}, not an object")
+        k = meta.get("n_components")
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 1000:
+            raise fail(f"'n_components' must be an integer in [1, 1000], got {str(k)[:40]}")
+        params = {}
+        for key in ("eps", "eta"):
+            value = meta.get(key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise fail(f"{key!r} must be a finite positive number, got {str(value)[:40]}")
+            params[key] = float(value)
+        names = meta.get("training_names", [])
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise fail("'training_names' must be a list of strings")
+        provenance = meta.get("provenance", {})
+        if not isinstance(provenance, dict):
+            raise fail("'provenance' must be a JSON object")
+        space = cls(n_components=k, **params)
+        for name, (kinds, ndim) in cls._SCHEMA.items():
+            a = arrays.get(name)
+            if not isinstance(a, np.ndarray):
+                raise fail(f"basis array {name!r} is missing")
+            if a.dtype.kind not in kinds or a.ndim != ndim:
+                raise fail(f"basis array {name!r} has dtype {a.dtype} and {a.ndim} dimensions, expected kind "
+                           f"{kinds!r} and {ndim}")
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                raise fail(f"basis array {name!r} contains NaN or infinity")
+            setattr(space, name + "_", a)
         n = len(space.cells_)
-        expected = {"cos_weight": (n,), "median": (n,), "mean": (n,), "components": (n, k), "singular_values": (k,)}
+        m = len(space.training_coefficients_)
+        expected = {"cos_weight": (n,), "median": (n,), "mean": (n,), "components": (n, k), "singular_values": (k,),
+                    "explained_variance_ratio": (k,), "training_coefficients": (m, k, 3)}
         for name, shape in expected.items():
             if arrays[name].shape != shape:
-                raise ArtifactError(f"{source}: array {name!r} has shape {arrays[name].shape}, expected {shape}")
-        if n == 0 or space.cells_.min() < 0 or space.cells_.max() >= N_CELLS:
-            raise ArtifactError(f"{source}: cell indices are outside the MERL grid")
+                raise fail(f"array {name!r} has shape {arrays[name].shape}, expected {shape}")
+        if n < k or space.cells_.min() < 0 or space.cells_.max() >= N_CELLS or np.any(np.diff(space.cells_) <= 0):
+            raise fail("cell indices must be increasing indices of the MERL grid, at least one per component")
+        if names and len(names) != m:
+            raise fail(f"{len(names)} training names for {m} training materials")
+        _check_ranges(space, fail)
         space.cells_ = space.cells_.astype(np.int64)
-        space.training_names_ = tuple(meta.get("training_names", ()))
-        space.provenance_ = meta.get("provenance", {})
-        if meta.get("fingerprint") != space.fingerprint():
+        space.training_names_ = tuple(names)
+        space.provenance_ = provenance
+        stored = meta.get("fingerprint")
+        if stored != space.fingerprint():
+            if stored == space._legacy_fingerprint():
+                raise fail("was written by an older version whose fingerprint does not cover eps, eta and every "
+                           "array, so it cannot be verified")
             raise ArtifactError(f"{source}: contents do not match the fingerprint in its header (corrupt or edited)")
         return space
 
@@ -315,5 +394,5 @@ class PCSpace:
     @classmethod
     def load(cls, path: str | Path) -> "PCSpace":
         """Read a basis written by :meth:`save`, validating kind, version, shapes and the fingerprint."""
-        meta, arrays = load_npz(path, KIND, FORMAT_VERSION, {name: spec for name, spec in cls._SCHEMA.items()})
+        meta, arrays = load_npz(path, KIND, FORMAT_VERSION, cls._SCHEMA, extra=False)
         return cls.from_parts(meta, arrays, source=str(path))
