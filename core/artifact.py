@@ -154,18 +154,19 @@ def parse_json(data: bytes | str, source, what: str, error: Callable[[str], Exce
     Returns the parsed value, whose type the caller still checks. Every failure is ``error`` with one line.
     """
     if len(data) > max_bytes:
-        raise error(f"{source}: {what} is {len(data)} bytes, more than the {max_bytes} allowed")
+        raise error(f"{source}: is {len(data)} bytes of JSON, more than the {max_bytes} allowed; expected {what}")
     try:
         text = data.decode("utf-8-sig") if isinstance(data, (bytes, bytearray)) else data
         return json.loads(text)
     except UnicodeDecodeError as exc:
-        raise error(f"{source}: {what} is not UTF-8 text (byte {exc.start})") from None
+        raise error(f"{source}: not UTF-8 text (byte {exc.start}); expected {what}") from None
     except json.JSONDecodeError as exc:
-        raise error(f"{source}: {what} is not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+        raise error(f"{source}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}); "
+                    f"expected {what}") from None
     except RecursionError:
-        raise error(f"{source}: {what} is nested too deeply to be a file of this project") from None
+        raise error(f"{source}: JSON nested too deeply for any file of this project; expected {what}") from None
     except (ValueError, MemoryError) as exc:  # e.g. an integer of 10^5 digits
-        raise error(f"{source}: {what} is not usable JSON ({one_line(exc)})") from None
+        raise error(f"{source}: unusable JSON ({one_line(exc)[:200]}); expected {what}") from None
 
 
 def read_json_file(path: str | os.PathLike, what: str, error: Callable[[str], Exception] = ArtifactError,
@@ -383,7 +384,7 @@ def _read_header(archive: zipfile.ZipFile, members: dict, path: Path, fail) -> d
         raise fail(f"header declares {_human_bytes(member.nbytes)}, more than {_human_bytes(MAX_JSON_BYTES)}")
     _check_declared_size(member, fail)
     raw = bytes(_read_member_data(archive, member, fail))
-    header = parse_json(raw, path, "its header", fail)
+    header = parse_json(raw, path, "a JSON header", fail)
     if not isinstance(header, dict):
         raise fail(f"header is a JSON {type(header).__name__}, not an object")
     return header

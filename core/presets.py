@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifact import write_text_atomic
+from .artifact import read_json_file, write_text_atomic
 from .errors import CoreError
 from .controlspace import ControlSpace, coordinates
-from .editing import EditOutcome, edit
+from .editing import EditOutcome, colour_adjusted, edit
 
 KIND = "perceptual-preset"
 FORMAT_VERSION = 1
@@ -104,30 +104,71 @@ def parse(data: dict, source: str = "preset", attributes=None) -> Preset:
     hue = _number(recipe.get("hue_shift_deg", 0.0), "recipe.hue_shift_deg", source, -360.0, 360.0)
     saturation = _number(recipe.get("saturation", 1.0), "recipe.saturation", source, 0.0, 10.0)
     lightness = _number(recipe.get("lightness", 1.0), "recipe.lightness", source, 0.05, 20.0)
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        _fail(source, "'description' must be a string")
     result = data.get("result")
     if result is not None:
-        if not isinstance(result, dict):
-            _fail(source, "'result' must be an object with 'lab' (and optional 'base_lab')")
-        for key in ("lab", "base_lab"):
-            if key == "base_lab" and key not in result:
-                continue  # presets saved before lightness existed
-            lab = np.asarray(result.get(key), dtype=object)
-            if lab.shape != (5, 3) or not np.all(np.isfinite(lab.astype(float))):
-                _fail(source, f"'result.{key}' must be 5 rows of 3 finite numbers (per-component L, a, b)")
+        _check_result(result, source)
     return Preset(data["name"], data["source"], Recipe(dict(targets), dict(hold), hue, saturation, lightness),
-                  data.get("space", "any"), str(data.get("description", "")), result)
+                  data.get("space", "any"), description, result)
+
+
+#: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
+LAB_LIMIT = 1e4
+
+
+def _lab_rows(value, where: str, source) -> None:
+    """``value`` must be 5 rows of 3 finite numbers within +-LAB_LIMIT (per-component L, a, b)."""
+    ok = isinstance(value, list) and len(value) == 5 and all(
+        isinstance(row, list) and len(row) == 3
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= LAB_LIMIT
+                for v in row)
+        for row in value)
+    if not ok:
+        _fail(source, f"'{where}' must be 5 rows of 3 finite numbers within +-{LAB_LIMIT:g} (per-component L, a, b)")
+
+
+def _check_result(result, source) -> None:
+    """Types and ranges of a stored result's fields (consistency with a space: :func:`stored_result`)."""
+    if not isinstance(result, dict):
+        _fail(source, "'result' must be an object with 'lab' (and optional 'base_lab')")
+    _lab_rows(result.get("lab"), "result.lab", source)
+    if "base_lab" in result:  # absent in presets saved before lightness existed
+        _lab_rows(result["base_lab"], "result.base_lab", source)
+    for key in ("space_fingerprint", "space_label"):
+        if key in result and not isinstance(result[key], str):
+            _fail(source, f"'result.{key}' must be a string")
+    for key in ("reached", "at_boundary"):
+        if key in result and not isinstance(result[key], bool):
+            _fail(source, f"'result.{key}' must be true or false")
+    attributes = result.get("attributes", {})
+    if not isinstance(attributes, dict):
+        _fail(source, "'result.attributes' must be an object of attribute: number")
+    for name, value in attributes.items():
+        _number(value, f"result.attributes.{name}", source, -LAB_LIMIT, LAB_LIMIT)
+    coords = result.get("coordinates")
+    if coords is not None and not (isinstance(coords, list) and len(coords) == 5 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in coords)):
+        _fail(source, "'result.coordinates' must be 5 finite numbers")
 
 
 def load(path: str | Path, attributes=None) -> Preset:
-    """Read and validate a preset file."""
+    """Read and validate a preset file (a regular JSON file of at most :data:`MAX_PRESET_BYTES`).
+
+    Raises :class:`PresetError` naming the file and the problem; a missing file is also a ``FileNotFoundError``.
+    """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PresetError(f"{path}: not a readable JSON preset ({exc})") from exc
+    data = read_json_file(path, "a preset (JSON)", error=_preset_error, max_bytes=MAX_PRESET_BYTES)
     return parse(data, str(path), attributes)
+
+
+#: A preset is a few hundred bytes; a megabyte is far more than any holds.
+MAX_PRESET_BYTES = 1 << 20
+
+
+def _preset_error(message: str) -> PresetError:
+    return PresetError(f"{message}; see presets/README.md for the format")
 
 
 def save(path: str | Path, preset: Preset) -> None:
@@ -156,8 +197,50 @@ def apply(space: ControlSpace, preset: Preset) -> tuple[Preset, EditOutcome]:
     return Preset(preset.name, preset.source, preset.recipe, preset.space, preset.description, result), outcome
 
 
+def stored_result(space: ControlSpace, preset: Preset) -> dict | None:
+    """The preset's stored result when it was made in ``space`` (same fingerprint) and is consistent, else None.
+
+    A matching fingerprint only says which space the result claims; the numbers are checked too: the
+    uncoloured ``base_lab`` keeps the source material's a, b and has its L either unchanged or inside the
+    hull, and ``lab`` is ``base_lab`` with the recipe's colour controls applied. Raises :class:`PresetError`
+    when they are not (an edited or damaged result).
+    """
+    result = preset.result
+    if not result or result.get("space_fingerprint") != space.fingerprint():
+        return None
+    k = space.basis.n_components
+    name = f"preset {preset.name!r}"
+    source = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
+    lab = np.asarray(result["lab"], dtype=np.float64)
+    base = np.asarray(result["base_lab"], dtype=np.float64) if "base_lab" in result else None
+    if lab.shape != (k, 3) or (base is not None and base.shape != (k, 3)):
+        raise PresetError(f"{name}: its stored result has {len(lab)} components, this space {k}")
+    r = preset.recipe
+    if base is None:  # saved before lightness existed: hue and saturation only move a and b
+        if r.lightness != 1.0:
+            raise PresetError(f"{name}: its stored result lacks 'base_lab', which a lightness change needs")
+        base = source.copy()
+        base[:, 0] = lab[:, 0]
+    # 1e-9 relative: the same arithmetic on the same library, allowing last-bit differences of cbrt.
+    if not np.allclose(base[:, 1:], source[:, 1:], rtol=1e-9, atol=1e-9):
+        raise PresetError(f"{name}: its stored result changes the source's colour (a, b) before the colour "
+                          "controls; it was edited or damaged: delete 'result' to re-apply the recipe")
+    unchanged = np.allclose(base[:, 0], source[:, 0], rtol=1e-9, atol=1e-9)
+    # 1e-6 in coordinates (L / 100): the solve ends inside the hull up to its own rounding.
+    if not unchanged and not space.hull.contains(coordinates(base)[None], tol=1e-6)[0]:
+        raise PresetError(f"{name}: its stored result lies outside the space's hull; it was edited or damaged: "
+                          "delete 'result' to re-apply the recipe")
+    expected = colour_adjusted(space.basis, base, r.hue_shift_deg, r.saturation, r.lightness)
+    # 1e-6 Lab units: the colour controls are deterministic; this allows rounding across machines only.
+    if not np.allclose(lab, expected, rtol=1e-6, atol=1e-6):
+        raise PresetError(f"{name}: its stored 'lab' is not its 'base_lab' with the recipe's colour controls; it was "
+                          "edited or damaged: delete 'result' to re-apply the recipe")
+    return result
+
+
 def result_lab(space: ControlSpace, preset: Preset) -> np.ndarray:
-    """The stored result when it was made in ``space`` (same fingerprint), else the recipe applied afresh."""
-    if preset.result and preset.result.get("space_fingerprint") == space.fingerprint():
-        return np.asarray(preset.result["lab"], dtype=np.float64)
+    """The stored result when it was made in ``space`` and checks out (:func:`stored_result`), else the recipe applied afresh."""
+    result = stored_result(space, preset)
+    if result is not None:
+        return np.asarray(result["lab"], dtype=np.float64)
     return apply(space, preset)[1].lab

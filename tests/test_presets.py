@@ -62,7 +62,7 @@ def test_bad_presets_say_what_is_wrong(tmp_path, change, message):
 
 def test_unreadable_preset(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
-    with pytest.raises(presets.PresetError, match="not a readable JSON preset"):
+    with pytest.raises(presets.PresetError, match="not valid JSON"):
         presets.load(tmp_path / "bad.json")
 
 
