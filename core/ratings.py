@@ -49,7 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifact import write_text_atomic
+from .artifact import MissingFileError, NotAFileError, parse_json, read_regular_file, write_text_atomic
+from .errors import CoreError
 
 __all__ = [
     "ATTRIBUTES",
@@ -68,6 +69,7 @@ __all__ = [
     "OUTLIER_K",
     "VERSION_LINE",
     "MosReport",
+    "RatingsError",
     "RatingsTable",
     "add_cli",
     "attribute_correlation",
@@ -78,6 +80,29 @@ __all__ = [
     "run_mos",
     "write_ratings_csv",
 ]
+
+# ---------------------------------------------------------------------------------------------------------------
+# Errors and limits
+
+
+class RatingsError(CoreError, ValueError):
+    """A ratings CSV, a survey file or a study folder is malformed; the message names the file and the problem."""
+
+
+#: Upper bounds on what the readers accept, in bytes: the study's CSV is ~100 kB and a survey ~3 kB.
+MAX_CSV_BYTES = 64 << 20
+MAX_SURVEY_BYTES = 1 << 20
+MAX_LIST_BYTES = 4 << 20  # names.txt, attributes.txt
+
+
+def _read_text(path: Path, what: str, max_bytes: int) -> str:
+    """UTF-8 text (a byte-order mark allowed) of the regular file ``path``; :class:`RatingsError` otherwise."""
+    data = read_regular_file(path, what, max_bytes, error=RatingsError)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RatingsError(f"{path}: not UTF-8 text (byte {exc.start}); expected {what}") from None
+
 
 # ---------------------------------------------------------------------------------------------------------------
 # Attributes
@@ -338,7 +363,7 @@ class _Problems:
             return
         shown = "; ".join(self.items[:_MAX_REPORTED])
         more = f"; and {len(self.items) - _MAX_REPORTED} more problem(s)" if len(self.items) > _MAX_REPORTED else ""
-        raise ValueError(f"{self.path}: not a valid ratings CSV: {shown}{more}")
+        raise RatingsError(f"{self.path}: not a valid ratings CSV: {shown}{more}")
 
 
 def _parse_score(text: str, line: int, problems: _Problems) -> float | None:
@@ -348,11 +373,11 @@ def _parse_score(text: str, line: int, problems: _Problems) -> float | None:
     try:
         value = float(text)
     except ValueError:
-        problems.add(line, f"score {text!r} is not a number")
+        problems.add(line, f"score {text[:40]!r} is not a number")
         return None
     if not math.isfinite(value):
         # NaN is not a way to say "unrated": leave the row out instead (long layout).
-        problems.add(line, f"score {text!r} is not finite; leave an unrated pair out of a long CSV instead")
+        problems.add(line, f"score {text[:40]!r} is not finite; leave an unrated pair out of a long CSV instead")
         return None
     if not 0.0 <= value <= 1.0:
         problems.add(line, f"score {value!r} is outside [0, 1] (scores are MOS, (rating - 1) / 4)")
@@ -374,7 +399,7 @@ def _parse_long(body, problems: _Problems) -> tuple[dict[tuple[str, str], float]
             problems.add(ln, "missing stimulus name")
             continue
         if attribute not in ATTRIBUTES:
-            problems.add(ln, f"unknown attribute {attribute!r}" if attribute else "missing attribute")
+            problems.add(ln, f"unknown attribute {attribute[:40]!r}" if attribute else "missing attribute")
             continue
         if (stimulus, attribute) in first_line:
             problems.add(ln, f"duplicate rating of ({stimulus}, {attribute}), first given on line "
@@ -396,7 +421,7 @@ def _parse_wide(header: list[str], header_line: int, body, problems: _Problems
         problems.add(header_line, f"attribute {col!r} appears more than once in the header")
     for col in columns:
         if col not in ATTRIBUTES:
-            problems.add(header_line, f"unknown attribute {col!r}" if col else "empty column name")
+            problems.add(header_line, f"unknown attribute {col[:40]!r}" if col else "empty column name")
     if not columns:
         problems.add(header_line, "no attribute columns")
     problems.raise_if_any()  # with a bad header, every row's problems would be noise
@@ -429,10 +454,7 @@ def read_ratings_csv(path: str | os.PathLike) -> RatingsTable:
     naming the file and the line numbers of every problem found (up to 10 listed), ``OSError`` if unreadable.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{path}: not UTF-8 text ({exc})") from exc
+    text = _read_text(path, "a ratings CSV", MAX_CSV_BYTES)
     problems = _Problems(path)
     lines = text.splitlines()
     provenance: dict | None = None
@@ -442,27 +464,28 @@ def read_ratings_csv(path: str | os.PathLike) -> RatingsTable:
         stripped = lines[n].strip()
         if stripped.startswith(_FORMAT_TAG):
             if n != 0 or stripped != VERSION_LINE:
-                raise ValueError(f"{path}: line {n + 1}: {stripped!r} is not a version this code reads; "
+                raise RatingsError(f"{path}: line {n + 1}: {stripped[:80]!r} is not a version this code reads; "
                                  f"expected {VERSION_LINE!r} as the first line (or no version line)")
         elif stripped.startswith(_PROVENANCE_PREFIX):
-            try:
-                provenance = json.loads(stripped[len(_PROVENANCE_PREFIX):])
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}: line {n + 1}: provenance is not valid JSON ({exc})") from exc
+            provenance = parse_json(stripped[len(_PROVENANCE_PREFIX):], f"{path}: line {n + 1}",
+                                    "a '# provenance: {...}' JSON object", RatingsError)
             if not isinstance(provenance, dict):
-                raise ValueError(f"{path}: line {n + 1}: provenance must be a JSON object")
+                raise RatingsError(f"{path}: line {n + 1}: provenance must be a JSON object")
         n += 1
     if n == len(lines):
-        raise ValueError(f"{path}: no header line; expected 'stimulus,attribute,score' or 'stimulus,<attributes>'")
+        raise RatingsError(f"{path}: no header line; expected 'stimulus,attribute,score' or 'stimulus,<attributes>'")
     header_line = n + 1
     reader = csv.reader(lines[n:])
     # reader.line_num counts physical lines, so numbers stay right even past a quoted line break.
-    rows = [(n + reader.line_num, row) for row in reader]
+    try:
+        rows = [(n + reader.line_num, row) for row in reader]
+    except csv.Error as exc:  # a field over csv's size limit, a quote left open at the end
+        raise RatingsError(f"{path}: line {n + reader.line_num}: not CSV ({exc})") from None
     header = [h.strip() for h in rows[0][1]]
     body = [(ln, [f.strip() for f in row]) for ln, row in rows[1:] if any(f.strip() for f in row)]
     long = tuple(header) == _LONG_HEADER
     if not header or header[0] != "stimulus":
-        raise ValueError(f"{path}: line {header_line}: header {','.join(header)!r} must be "
+        raise RatingsError(f"{path}: line {header_line}: header {','.join(header)[:80]!r} must be "
                          "'stimulus,attribute,score' (long) or 'stimulus,<attribute>,...' (wide)")
 
     if long:
@@ -485,7 +508,7 @@ def read_ratings_csv(path: str | os.PathLike) -> RatingsTable:
         return RatingsTable(stimuli, attributes, scores,
                             provenance if provenance is not None else {"source_file": str(path)})
     except ValueError as exc:  # e.g. a stimulus name with a line break inside quotes
-        raise ValueError(f"{path}: {exc}") from exc
+        raise RatingsError(f"{path}: {' '.join(str(exc).split())[:300]}") from None
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -554,13 +577,16 @@ class MosReport:
 
 
 def _read_lines(path: Path) -> list[str]:
-    return [line.strip() for line in path.read_text(encoding="utf-8-sig").splitlines() if line.strip()]
+    return [line.strip() for line in _read_text(path, "a text file of one name per line", MAX_LIST_BYTES).splitlines()
+            if line.strip()]
 
 
 def _resolve_survey_dir(survey_dir: str | os.PathLike) -> Path:
     folder = Path(survey_dir).expanduser()
     if not folder.is_dir():
-        raise FileNotFoundError(f"{folder}: no such folder of surveys")
+        if folder.exists():
+            raise NotAFileError(f"{folder}: is not a folder; expected the folder of survey (*.json) files")
+        raise MissingFileError(f"{folder}: no such folder of surveys")
     # Accept the dataset folder too (serrano2016/), which holds surveys/ beside names.txt and attributes.txt.
     if not any(folder.glob("*.json")) and (folder / "surveys").is_dir():
         folder = folder / "surveys"
@@ -573,7 +599,8 @@ def _answer(value, where: str) -> int:
         return _RATING_VALUES[value.strip()]
     if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 5:
         return value
-    raise ValueError(f"{where}: rating {value!r} is not one of 1..5")
+    shown = repr(value)[:40] if isinstance(value, (str, int, float)) else f"a JSON {type(value).__name__}"
+    raise RatingsError(f"{where}: rating {shown} is not one of 1..5")
 
 
 def _load_survey(path: Path, attributes: Sequence[str]) -> list[tuple[str, list[int]]] | str:
@@ -581,15 +608,13 @@ def _load_survey(path: Path, attributes: Sequence[str]) -> list[tuple[str, list[
 
     Raises ``ValueError`` (naming the file and entry) for a survey that is complete but malformed.
     """
-    try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not a readable survey JSON file ({exc})") from exc
+    data = parse_json(read_regular_file(path, "a survey (JSON)", MAX_SURVEY_BYTES, error=RatingsError), path,
+                      "a readable survey JSON file", RatingsError)
     # The authors' script skips files holding just `null` (the server stored one per abandoned session).
     if data is None:
         return "empty"
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: a survey must be a JSON object mapping '1'..'13' to entries")
+        raise RatingsError(f"{path}: a survey must be a JSON object mapping '1'..'13' to entries")
     # The authors' script skips surveys with fewer than 13 entries: the token (entry 12) is only issued when
     # a participant finishes, so a shorter survey is an abandoned one. Entries are looked up by key, not by
     # position in the file, so a reordered object reads the same.
@@ -601,15 +626,16 @@ def _load_survey(path: Path, attributes: Sequence[str]) -> list[tuple[str, list[
         where = f"{path}: entry {k}"
         entry = data[str(k)]
         if not isinstance(entry, dict) or not isinstance(entry.get("image"), str):
-            raise ValueError(f"{where}: expected {{'image': name, 'answers': {{...}}}}, got {entry!r:.120}")
+            got = f"a JSON {type(entry).__name__}" if not isinstance(entry, dict) else "no 'image' string"
+            raise RatingsError(f"{where}: expected {{'image': name, 'answers': {{...}}}}, got {got}")
         answers = entry.get("answers")
         if not isinstance(answers, dict):
-            raise ValueError(f"{where}: 'answers' must be an object of attribute ratings")
+            raise RatingsError(f"{where}: 'answers' must be an object of attribute ratings")
         missing = [a for a in attributes if a not in answers]
         if missing:
             # A complete survey with a missing answer is not something the authors' data holds; guessing a
             # value (or dropping the entry) would change the MOS silently, so refuse.
-            raise ValueError(f"{where}: no rating for {missing}")
+            raise RatingsError(f"{where}: no rating for {missing}")
         entries.append((entry["image"].strip(), [_answer(answers[a], f"{where}: {a}") for a in attributes]))
     return entries
 
@@ -667,10 +693,10 @@ def compute_mos(
     attributes = tuple(attributes)
     unknown = [a for a in attributes if a not in ATTRIBUTES]
     if unknown or len(set(attributes)) != len(attributes):
-        raise ValueError(f"attributes {list(attributes)} must be distinct keys from {list(ATTRIBUTES)}")
+        raise RatingsError(f"attributes {list(attributes)[:20]} must be distinct keys from {list(ATTRIBUTES)}")
     absent = [a for a in CONTROL_ATTRIBUTES if a not in attributes]
     if absent:
-        raise ValueError(f"attributes {list(attributes)} lack {absent}, which the control-image check needs")
+        raise RatingsError(f"attributes {list(attributes)[:20]} lack {absent}, which the control-image check needs")
     if names is None and (dataset / "names.txt").is_file():
         names = dataset / "names.txt"
     if isinstance(names, (str, os.PathLike)):
@@ -681,7 +707,7 @@ def compute_mos(
     files = sorted(p for p in folder.iterdir() if p.is_file())
     survey_paths = [p for p in files if p.suffix.lower() == ".json"]
     if not survey_paths:
-        raise ValueError(f"{folder}: no survey files (*.json)")
+        raise RatingsError(f"{folder}: no survey files (*.json)")
     ignored = tuple(p.name for p in files if p.suffix.lower() != ".json")
     empty, incomplete, dropped, kept = [], [], [], []
     control_cols = [attributes.index(a) for a in CONTROL_ATTRIBUTES]
@@ -702,7 +728,7 @@ def compute_mos(
     if known is not None:
         strangers = sorted(set(images) - set(known))
         if strangers:
-            raise ValueError(f"{folder}: rated images not in the stimulus list: {strangers[:10]}")
+            raise RatingsError(f"{folder}: rated images not in the stimulus list: {strangers[:10]}")
         stimuli = known
     else:
         stimuli = tuple(sorted(set(images)))

@@ -213,7 +213,7 @@ def test_malformed_survey_raises_naming_file_and_entry(tmp_path, mutate, message
 
 def test_unreadable_json_and_unknown_images_raise(tmp_path):
     folder = write_study(tmp_path / "a", ['{"1": {"image": '])
-    with pytest.raises(ValueError, match="p000.json: not a readable survey JSON"):
+    with pytest.raises(ValueError, match="p000.json: not valid JSON.*survey"):
         ratings.compute_mos(folder)
     folder = write_study(tmp_path / "b", column_surveys("001", "plastic", [3] * 5), names=["002", CONTROL])
     with pytest.raises(ValueError, match="not in the stimulus list"):
@@ -387,7 +387,7 @@ def _csv(tmp_path: Path, text: str) -> Path:
     ("# perceptual-materials ratings v2\nstimulus,glossy\na,0.2\n", r"line 1: .*v2.* not a version this code reads"),
     ("# note\n# perceptual-materials ratings v1\nstimulus,glossy\na,0.2\n", r"line 2: .* as the first line"),
     ("# perceptual-materials ratings v1\n# provenance: [1]\nstimulus,glossy\na,0.2\n", r"line 2: provenance must"),
-    ("# perceptual-materials ratings v1\n# provenance: {oops\nstimulus,glossy\na,0.2\n", r"line 2: provenance is not"),
+    ("# perceptual-materials ratings v1\n# provenance: {oops\nstimulus,glossy\na,0.2\n", r"line 2: not valid JSON.*provenance"),
 ])
 def test_csv_validation_errors_name_lines(tmp_path, body, match):
     path = _csv(tmp_path, body)
