@@ -12,6 +12,7 @@ a size cap) before a single data byte is decompressed.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -75,6 +76,19 @@ def _file_problem(mode: int) -> str | None:
     return "is not a regular file (a socket or a device)"
 
 
+@functools.lru_cache(maxsize=None)
+def _missing_class(error: type) -> type:
+    """``error``'s class made also a ``FileNotFoundError`` (so both kinds of caller catch a missing file)."""
+    if issubclass(error, FileNotFoundError):
+        return error
+    return type(f"Missing{error.__name__}", (error, MissingFileError), {"__module__": error.__module__})
+
+
+def _missing(path, what: str, error) -> Exception:
+    cls = _missing_class(error) if isinstance(error, type) and issubclass(error, CoreError) else MissingFileError
+    return cls(f"{path}: no such file; expected {what}")
+
+
 def _refuse(path, problem: str, what: str, error: Callable[[str], Exception]) -> Exception:
     return error(f"{path}: {problem}; expected {what}")
 
@@ -91,7 +105,7 @@ def require_regular_file(path: str | os.PathLike, what: str = "a file",
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise MissingFileError(f"{path}: no such file; expected {what}") from None
+        raise _missing(path, what, error) from None
     except (OSError, ValueError) as exc:  # permission, a name too long, an embedded NUL
         raise _refuse(path, f"cannot be read ({_os_reason(exc)})", what, error) from None
     problem = _file_problem(st.st_mode)
@@ -112,7 +126,7 @@ def open_regular_file(path: str | os.PathLike, what: str = "a file",
     try:
         fd = os.open(path, flags)
     except FileNotFoundError:
-        raise MissingFileError(f"{path}: no such file; expected {what}") from None
+        raise _missing(path, what, error) from None
     except OSError as exc:
         raise _refuse(path, f"cannot be read ({_os_reason(exc)})", what, error) from None
     try:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifact import ArtifactError, atomic_path
+from .artifact import ArtifactError, atomic_path, one_line, parse_json, require_regular_file
 from .bake import Bake
 
 KIND = "brdf-lut"
@@ -43,6 +43,11 @@ LAYOUT = (
 )
 
 __all__ = ["FORMAT_VERSION", "KIND", "LutError", "lut_rgba", "read_lut", "write_lut"]
+
+
+#: Bounds on a lookup texture: the bake writes tens of texels per side, a few kilobytes.
+MAX_LUT_SIDE = 4096
+MAX_LUT_FILE_BYTES = 256 << 20
 
 
 class LutError(ArtifactError):
@@ -92,13 +97,18 @@ def write_lut(path: str | os.PathLike, bake: Bake, provenance: dict | None = Non
 
 
 def _floats(header: dict, name: str, path: Path) -> np.ndarray:
+    if PREFIX + name not in header:
+        raise LutError(f"{path}: header attribute {PREFIX + name!r} is missing")
+    text = header[PREFIX + name]
+    values = parse_json(text, path, f"a JSON list in header attribute {PREFIX + name!r}", LutError) \
+        if isinstance(text, str) else None
+    if not isinstance(values, list) or not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+                                               for v in values):
+        raise LutError(f"{path}: header attribute {PREFIX + name!r} is not a JSON list of numbers")
     try:
-        values = json.loads(header[PREFIX + name])
         return np.array([np.nan if v is None else float(v) for v in values], dtype=np.float64)
-    except KeyError:
-        raise LutError(f"{path}: header attribute {PREFIX + name!r} is missing") from None
-    except (TypeError, ValueError) as exc:
-        raise LutError(f"{path}: header attribute {PREFIX + name!r} is not a JSON list of numbers ({exc})") from exc
+    except OverflowError:  # an integer beyond float range
+        raise LutError(f"{path}: header attribute {PREFIX + name!r} holds a number beyond float range") from None
 
 
 def _pixels(channels: dict, path: Path) -> np.ndarray:
@@ -125,8 +135,20 @@ def read_lut(path: str | os.PathLike) -> Bake:
 
     path = Path(path)
     hint = "re-bake the material to rewrite it"
-    if not path.is_file():
-        raise LutError(f"{path}: no such file")
+    size = require_regular_file(path, "a lookup texture (.exr)", LutError).st_size
+    if size > MAX_LUT_FILE_BYTES:
+        raise LutError(f"{path}: is {size} bytes, more than any lookup texture ({MAX_LUT_FILE_BYTES}); {hint}")
+    try:
+        # The header first: the image's declared size is checked before its pixels are decompressed.
+        with OpenEXR.File(str(path), header_only=True) as exr:
+            window = exr.header().get("dataWindow")
+        (x0, y0), (x1, y1) = window
+        width, height = int(x1) - int(x0) + 1, int(y1) - int(y0) + 1
+    except Exception as exc:  # OpenEXR raises RuntimeError or its own error types on unreadable files
+        raise LutError(f"{path}: not a readable OpenEXR image ({one_line(exc)[:200]}); {hint}") from None
+    if not (0 < width <= MAX_LUT_SIDE and 0 < height <= MAX_LUT_SIDE):
+        raise LutError(f"{path}: image is {width} x {height}, not the size of a lookup texture "
+                       f"(at most {MAX_LUT_SIDE} per side); {hint}")
     try:
         with OpenEXR.File(str(path)) as exr:
             # Copies: the File's header dict and pixel arrays do not outlive the context.
@@ -134,8 +156,10 @@ def read_lut(path: str | os.PathLike) -> Bake:
             rgb = np.array(_pixels(exr.channels(), path), copy=True)
     except LutError:
         raise
+    except MemoryError:
+        raise LutError(f"{path}: does not fit in memory; {hint}") from None
     except Exception as exc:  # OpenEXR raises RuntimeError or its own error types on unreadable files
-        raise LutError(f"{path}: not a readable OpenEXR image ({exc}); {hint}") from exc
+        raise LutError(f"{path}: not a readable OpenEXR image ({one_line(exc)[:200]}); {hint}") from None
     kind = header.get(PREFIX + "kind")
     if kind != KIND:
         raise LutError(f"{path}: holds {kind!r}, not a {KIND!r} (header {PREFIX}kind); pass a lookup texture")
@@ -145,10 +169,12 @@ def read_lut(path: str | os.PathLike) -> Bake:
     roughness = _floats(header, "roughness", path)
     cos_theta_o = _floats(header, "cos_theta_o", path)
     relative_error = _floats(header, "relative_error", path)
-    try:
-        provenance = json.loads(header.get(PREFIX + "provenance", "{}"))
-    except (TypeError, ValueError) as exc:
-        raise LutError(f"{path}: header attribute {PREFIX}provenance is not JSON ({exc})") from exc
+    text = header.get(PREFIX + "provenance", "{}")
+    if not isinstance(text, str):
+        raise LutError(f"{path}: header attribute {PREFIX}provenance is not a string; {hint}")
+    provenance = parse_json(text, path, f"a JSON object in header attribute {PREFIX}provenance", LutError)
+    if not isinstance(provenance, dict):
+        raise LutError(f"{path}: header attribute {PREFIX}provenance is not a JSON object; {hint}")
     expected = (len(cos_theta_o), 1 + len(roughness))
     if rgb.shape[:2] != expected:
         raise LutError(

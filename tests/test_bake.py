@@ -290,7 +290,7 @@ def _write_raw(path, bake, rgb=None, **overrides):
         (dict(format_version=FORMAT_VERSION + 1), "format version"),
         (dict(roughness=json.dumps([0.1, 0.2])), "header lists 2 lobes"),
         (dict(cos_theta_o=json.dumps([0.5])), "1 bins"),
-        (dict(roughness="[0.1, oops"), "not a JSON list"),
+        (dict(roughness="[0.1, oops"), "JSON list"),
         ("nan", "NaN"),
         ("negative", "negative"),
         ("half", "32-bit float"),
