@@ -81,6 +81,8 @@ def _missing_class(error: type) -> type:
     """``error``'s class made also a ``FileNotFoundError`` (so both kinds of caller catch a missing file)."""
     if issubclass(error, FileNotFoundError):
         return error
+    if issubclass(MissingFileError, error):  # ArtifactError, NotAFileError, CoreError
+        return MissingFileError
     return type(f"Missing{error.__name__}", (error, MissingFileError), {"__module__": error.__module__})
 
 

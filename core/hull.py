@@ -203,10 +203,13 @@ class Hull:
             raise ValueError(f"vertices must be a 1-D integer array of at least {d + 1} indices")
         if vertices.min() < 0 or vertices.max() >= n:
             raise ValueError(f"vertices must index points (0..{n - 1}), got range {vertices.min()}..{vertices.max()}")
-        if not np.allclose(np.linalg.norm(A, axis=1), 1.0, atol=1e-9):
+        with np.errstate(over="ignore", invalid="ignore"):  # a damaged A overflows: refused just below
+            norms = np.linalg.norm(A, axis=1)
+        if not np.allclose(norms, 1.0, atol=1e-9):
             raise ValueError("A must have unit rows (outward facet normals)")
-        worst = (points @ A.T - b).max()
-        if worst > tol:
+        with np.errstate(over="ignore", invalid="ignore"):  # huge damaged values: refused just below
+            worst = (points @ A.T - b).max()
+        if not worst <= tol:  # NaN from an overflow is refused too
             raise ValueError(f"A x <= b excludes a stored point by {worst:.3g}: arrays do not describe one hull")
         hull = cls.__new__(cls)
         hull._set(points, vertices.astype(np.intp), A, b)

@@ -689,7 +689,7 @@ def compute_mos(
     folder = _resolve_survey_dir(survey_dir)
     dataset = folder.parent
     if attributes is None:
-        attributes = _read_lines(dataset / "attributes.txt") if (dataset / "attributes.txt").is_file() else ATTRIBUTES
+        attributes = _read_lines(dataset / "attributes.txt") if (dataset / "attributes.txt").exists() else ATTRIBUTES
     attributes = tuple(attributes)
     unknown = [a for a in attributes if a not in ATTRIBUTES]
     if unknown or len(set(attributes)) != len(attributes):
@@ -697,7 +697,7 @@ def compute_mos(
     absent = [a for a in CONTROL_ATTRIBUTES if a not in attributes]
     if absent:
         raise RatingsError(f"attributes {list(attributes)[:20]} lack {absent}, which the control-image check needs")
-    if names is None and (dataset / "names.txt").is_file():
+    if names is None and (dataset / "names.txt").exists():  # a folder or FIFO there is refused
         names = dataset / "names.txt"
     if isinstance(names, (str, os.PathLike)):
         names = _read_lines(Path(names))
@@ -722,6 +722,10 @@ def compute_mos(
         failed = any(image == CONTROL_IMAGE and any(ratings[c] in CONTROL_FAIL_RATINGS for c in control_cols)
                      for image, ratings in survey)
         (dropped if failed else kept).append((path.name, survey))
+
+    if not kept:
+        raise RatingsError(f"{folder}: no participant is left to compute scores from ({len(dropped)} dropped by the "
+                           f"control image, {len(empty)} empty and {len(incomplete)} incomplete surveys)")
 
     # Step 4: one flat array of every kept rating: ratings (n, n_attributes), stimulus index (n,).
     images = [_stimulus_name(image) for _, survey in kept for image, _ in survey]
@@ -748,6 +752,9 @@ def compute_mos(
 
     # Step 5: stimulus filters. Quartiles only where there are enough ratings (avoids all-NaN warnings).
     few = n_ratings < MIN_RATINGS
+    if few.all():
+        raise RatingsError(f"{folder}: no stimulus has the {MIN_RATINGS} ratings needed for a score "
+                           f"({len(kept)} participants kept); add more complete surveys")
     q1 = np.full((len(stimuli), len(attributes)), np.nan)
     q3 = q1.copy()
     q1[~few], q3[~few] = _quartiles(cube[~few], axis=1)
