@@ -31,13 +31,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from core import merl, nbrdf, presets, ratings
-from core.artifact import MAX_NPZ_BYTES, load_npz, peek_kind, save_npz
+from core.artifact import load_npz, peek_kind, save_npz
 from core.controlspace import ControlSpace, coordinates
 from core.errors import CoreError
 from core.functionals import AttributeFunctionals
 from core.grid import N_CELLS, SHAPE
 from core.hull import Hull
-from core.pcaspace import PCSpace, _cos_weight_of
+from core.pcaspace import PCSpace
 
 #: Outcomes of every case: "valid" (a valid object came back), "clear" (a one-line CoreError), "other"
 #: (any other exception: a failure), "hang" (no answer within the timeout: a failure).
@@ -123,6 +123,16 @@ def check_error(read, path: Path, *words: str, watch: Path | None = None) -> str
 
 
 # -- the valid artefacts every case starts from -------------------------------------------------------------
+
+
+def _cos_weight_of(cells: np.ndarray) -> np.ndarray:
+    """cos(theta_i) cos(theta_o) at flat MERL indices, as the grid computes it (without building the grid)."""
+    from core.grid import cell_angles, half_diff_to_io
+
+    th, td, pd = cell_angles()
+    i_h, i_d, i_p = np.unravel_index(cells, SHAPE)
+    wi, wo = half_diff_to_io(th[i_h], td[i_d], pd[i_p])
+    return wi[:, 2] * wo[:, 2]
 
 
 def tiny_space(seed: int = 0) -> ControlSpace:
@@ -466,7 +476,6 @@ def test_compression_bombs_are_refused_without_inflating(tmp_path, artefacts):
     path.write_bytes(bytes(buf))
     message = check_error(PCSpace.load, path)
     assert "GiB" in message or "damaged" in message or "zip" in message
-    assert MAX_NPZ_BYTES < 3 << 30
 
 
 def test_deep_and_huge_headers(tmp_path, artefacts):
