@@ -480,7 +480,11 @@ def load_npz(path: str | os.PathLike, kind: str, version: int, schema: Mapping[s
     except _ZIP_ERRORS as exc:  # a CRC error or a damaged entry found while reading
         raise fail(f"is damaged ({one_line(exc)})") from None
     for name, a in arrays.items():
-        if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+        try:
+            finite = a.dtype.kind not in "fc" or bool(np.all(np.isfinite(a)))
+        except MemoryError:
+            raise fail("does not fit in memory") from None
+        if not finite:
             raise fail(f"array {name!r} contains NaN or infinity")
     return meta, arrays
 

@@ -154,6 +154,10 @@ class ControlSpace:
         if not all(isinstance(name, str) for name in meta["library_names"]):
             raise ArtifactError(f"{path}: header field 'library_names' must hold strings; {rebuild}")
         basis = PCSpace.from_parts(meta["basis"], _section(arrays, "basis"), source=str(path))
+        n_points, n_facets = len(arrays["hull.points"]), len(arrays["hull.A"])
+        if n_points > _MAX_HULL_POINTS or n_facets > _MAX_HULL_FACETS:
+            raise ArtifactError(f"{path}: its hull has {n_points} points and {n_facets} facets, more than any space "
+                                f"of this project ({_MAX_HULL_POINTS}, {_MAX_HULL_FACETS}); {rebuild}")
         try:
             hull = Hull.from_arrays(_section(arrays, "hull"))
             parts = _section(arrays, "functionals")
@@ -170,6 +174,8 @@ class ControlSpace:
                         meta["provenance"])
         except (KeyError, ValueError, TypeError, IndexError, AttributeError, OverflowError) as exc:
             raise ArtifactError(f"{path}: invalid control space ({one_line(exc)[:300]}); {rebuild}") from None
+        except MemoryError:
+            raise ArtifactError(f"{path}: its arrays do not fit in memory; {rebuild}") from None
         if space.fingerprint() != meta.get("fingerprint"):
             raise ArtifactError(f"{path}: contents do not match the fingerprint in its header (corrupt or edited)")
         return space
@@ -201,6 +207,10 @@ _SCHEMA = {
     "library.coefficients": ("f", 3),
 }
 _OPTIONAL = {"functionals.centers.nan": ("b", 3), "functionals.weights.nan": ("b", 2)}
+# A hull over a library of a few hundred materials has thousands of facets; checking that the facets
+# contain the points costs points x facets, so far larger counts are refused as damage.
+_MAX_HULL_POINTS = 100_000
+_MAX_HULL_FACETS = 2_000_000
 
 
 def _section(arrays: dict, prefix: str) -> dict:

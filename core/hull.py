@@ -207,8 +207,11 @@ class Hull:
             norms = np.linalg.norm(A, axis=1)
         if not np.allclose(norms, 1.0, atol=1e-9):
             raise ValueError("A must have unit rows (outward facet normals)")
+        worst = -np.inf
+        step = max(1, (1 << 22) // max(len(A), 1))  # bounds the (points x facets) block to 32 MB
         with np.errstate(over="ignore", invalid="ignore"):  # huge damaged values: refused just below
-            worst = (points @ A.T - b).max()
+            for start in range(0, n, step):
+                worst = max(worst, (points[start:start + step] @ A.T - b).max(initial=-np.inf))
         if not worst <= tol:  # NaN from an overflow is refused too
             raise ValueError(f"A x <= b excludes a stored point by {worst:.3g}: arrays do not describe one hull")
         hull = cls.__new__(cls)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifact import ArtifactError, one_line, open_regular_file
+from .artifact import ArtifactError, MissingFileError, one_line, open_regular_file
 from .grid import SHAPE, merl_grid
 
 _LAYERS = ("dense_1", "dense_2", "dense_3")
@@ -120,5 +120,6 @@ def list_materials(folder: str | Path) -> list[Path]:
     """The ``.h5`` files of a ``merl_nbrdf`` folder, sorted by name (the order every basis build uses)."""
     files = sorted(Path(folder).glob("*.h5"))
     if not files:
-        raise FileNotFoundError(f"{folder}: contains no neural BRDF (.h5) files")
+        raise MissingFileError(f"{folder}: contains no neural BRDF (.h5) files; download them with "
+                               "'python -m core fetch-data' (see README)")
     return files

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import colour
 from .artifact import ArtifactError, load_npz, save_npz
-from .grid import N_CELLS, SHAPE, Grid, cell_angles, half_diff_to_io, merl_grid
+from .grid import N_CELLS, SHAPE, Grid, cell_angles, merl_grid
 
 KIND = "pc-space"
 FORMAT_VERSION = 1
@@ -37,11 +37,17 @@ PAPER_AXIS_SIGNS = (-1, -1, -1, -1, 1)
 
 
 def _cos_weight_of(cells: np.ndarray) -> np.ndarray:
-    """cos(theta_i) cos(theta_o) (float64) at the flat MERL indices ``cells``, as :func:`grid.merl_grid` has it."""
+    """cos(theta_i) cos(theta_o) (float64) at the flat MERL indices ``cells``, without building the grid.
+
+    With phi_h = 0 (grid.half_diff_to_io) the elevations' cosines are ``cos(td) cos(th) -+ sin(td) cos(pd)
+    sin(th)``, so their product is ``a^2 - b^2`` of per-index tables: equal to the grid's ``cos_product``
+    up to rounding (a few 1e-16), and fast enough to check every load (~30 ms for a million cells).
+    """
     th, td, pd = cell_angles()
-    i_h, i_d, i_p = np.unravel_index(cells, SHAPE)
-    wi, wo = half_diff_to_io(th[i_h], td[i_d], pd[i_p])
-    return wi[:, 2] * wo[:, 2]
+    i_h, i_d, i_p = np.unravel_index(np.asarray(cells, dtype=np.int64), SHAPE)
+    a = np.cos(td)[i_d] * np.cos(th)[i_h]
+    b = np.sin(td)[i_d] * np.cos(pd)[i_p] * np.sin(th)[i_h]
+    return (a - b) * (a + b)
 
 
 def _check_ranges(space: "PCSpace", fail) -> None:
