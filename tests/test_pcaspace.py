@@ -153,6 +153,28 @@ def test_load_rejects_wrong_kind_version_and_tampering(space, tmp_path):
         PCSpace.load(tmp_path / "garbage.npz")
 
 
+def test_fingerprint_covers_parameters_and_every_array(space, tmp_path):
+    """eps, eta and the arrays fingerprint v1 left out (cos_weight, singular values, ...) are covered now."""
+    path = tmp_path / "basis.npz"
+    space.save(path)
+    with np.load(path, allow_pickle=False) as f:
+        arrays = {k: f[k] for k in f.files if k != "__header__"}
+        meta = json.loads(f["__header__"].tobytes())["meta"]
+    for key, value in (("eps", meta["eps"] * 2), ("eta", meta["eta"] + 1)):
+        save_npz(path, KIND, FORMAT_VERSION, {**meta, key: value}, arrays)
+        with pytest.raises(ArtifactError, match="fingerprint"):
+            PCSpace.load(path)
+    for name in ("singular_values", "explained_variance_ratio", "training_coefficients"):
+        changed = dict(arrays, **{name: arrays[name] * 0.5})  # still in range, so only the fingerprint can tell
+        save_npz(path, KIND, FORMAT_VERSION, meta, changed)
+        with pytest.raises(ArtifactError, match="fingerprint"):
+            PCSpace.load(path)
+    # A file whose header holds a version-1 fingerprint is asked to be rebuilt, not called corrupt.
+    save_npz(path, KIND, FORMAT_VERSION, {**meta, "fingerprint": space._legacy_fingerprint()}, arrays)
+    with pytest.raises(ArtifactError, match="older version.*rebuild"):
+        PCSpace.load(path)
+
+
 def test_cli_project_binary_json(space, tmp_path, capsys):
     basis = tmp_path / "basis.npz"
     space.save(basis)
