@@ -407,13 +407,14 @@ def apply_preset(material, loaded, preset) -> None:
     """
     space = loaded.space
     source = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
-    stored = preset.result if preset.result and preset.result.get("space_fingerprint") == loaded.fingerprint else None
+    # The stored result counts only when it was made in this space and its numbers check out.
+    stored = core_presets.stored_result(space, preset)  # raises PresetError for an edited or damaged one
     if stored is not None and "base_lab" in stored:
         lab = np.asarray(stored["base_lab"], dtype=np.float64)
         reached, at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
-    elif stored is not None and preset.recipe.lightness == 1.0:
-        # An older preset: hue and saturation only move a and b, so the uncoloured Lab is the
-        # result's L with the source's a, b.
+    elif stored is not None:
+        # An older preset (no lightness, checked by stored_result): hue and saturation only move a and
+        # b, so the uncoloured Lab is the result's L with the source's a, b.
         lab = source.copy()
         lab[:, 0] = np.asarray(stored["lab"], dtype=np.float64)[:, 0]
         reached, at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
