@@ -17,7 +17,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import guard, live, operators, panels, plot, preferences, properties, session
-from . import principled
+from . import principled, start
 
 # Registration order matters: the PropertyGroups must exist before the PointerProperty that
 # uses them; unregistration runs in reverse.
@@ -27,6 +27,7 @@ _classes = (
     *operators.classes,
     *panels.classes,
     *principled.classes,
+    *start.classes,
 )
 
 
@@ -67,6 +68,7 @@ def register():
             bpy.utils.register_class(cls)
     properties.register_pointer()
     plot.register()
+    start.register()
     _remove_handlers()
     for handlers, function in _HANDLERS:
         handlers.append(function)
@@ -78,6 +80,7 @@ def unregister():
     session.shutdown()
     live.unregister()
     plot.unregister()
+    start.unregister()
     properties.unregister_pointer()
     for cls in reversed(_classes):
         if cls.is_registered:

@@ -293,6 +293,8 @@ def update(material, loaded, look: bool = True) -> bool:
         raise session.SpaceError(
             f"{loaded.path.name} is not the control space this material was edited in (its contents "
             "changed); press Reset to start again from the starting material in this space")
+    if not props.source:  # bound to a space, but no start chosen yet: nothing to edit from
+        return False
     lab = current_lab(props)
     targets = pending_targets(props, space)
     if targets:
@@ -374,27 +376,40 @@ def start_from_library(material, loaded, name: str) -> None:
     """Restart the edit from library material ``name``: its Lab, its attributes, no colour change."""
     space = loaded.space
     lab = space.basis.to_lab(space.library_coefficients[space.library_index(name)])
+    start_at(material, loaded, lab, name, f"started from {name}")
+
+
+def start_at(material, loaded, lab: np.ndarray, source: str, status: str) -> None:
+    """Restart the edit at per-component Lab ``lab`` (5, 3), named ``source``: its attributes, no colour change."""
+    space = loaded.space
     values = dict(zip(space.attributes, space.attribute_values(coordinates(lab)).tolist(), strict=True))
     props = material.perceptual
     with writing():
-        props.source = name
+        props.source = source
         # Starting again makes this space the one the edit belongs to (Reset after a space changed).
         props.space_fingerprint, props.space_label = loaded.fingerprint, space.label
         props.hue_shift, props.saturation, props.lightness = 0.0, 1.0, 1.0
         props.path.clear()
-    write_solution(props, space, lab, values, status=f"started from {name}")
+    write_solution(props, space, lab, values, status=status)
     _pending.discard(material.name_full)
     apply_look(material, loaded, effective_lab(props, loaded.space))
     plot.schedule(material)
 
 
 def bind_space(material, loaded, kind: str, path: str = "") -> None:
-    """Edit ``material`` in ``loaded``'s space from now on, starting again from its source (if in it)."""
+    """Edit ``material`` in ``loaded``'s space from now on, starting again from its source (if in it).
+
+    A material that renders its own surface shader is left untouched until the user picks a start
+    (:func:`.start.wait_for_choice`); "Start from this material" is then offered first.
+    """
     props = material.perceptual
     space = loaded.space
     with writing():
         props.space_kind = kind
         props.space_path = path if kind == 'FILE' else ""
+    from . import start  # deferred: start imports this module
+    if start.wait_for_choice(material, loaded):  # the material has its own shader: keep it until asked
+        return
     source = props.source if props.source in space.library_names else space.library_names[0]
     start_from_library(material, loaded, source)
 

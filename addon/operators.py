@@ -381,8 +381,11 @@ class APPEARANCE_OT_reset(_MaterialOperator, Operator):
         loaded = _edit_space(self, material)
         if loaded is None:
             return {'CANCELLED'}
+        from . import start  # deferred: start imports live, which this module's users import first
+
         try:
-            live.start_from_library(material, loaded, material.perceptual.source)
+            if not start.restart(material, loaded):  # a start from the material or a file, else the library
+                live.start_from_library(material, loaded, material.perceptual.source)
         except KeyError as exc:
             self.report({'ERROR'}, str(exc).strip("'\""))
             return {'CANCELLED'}

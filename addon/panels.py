@@ -16,7 +16,7 @@ from bpy.types import Menu, Panel
 # Relative import: Blender loads the repository root as a package, so the core is a sibling
 # sub-package (``bl_ext.<repo>.perceptual_materials.core``), never a top-level ``core``.
 from ..core.ratings import ATTRIBUTE_LABELS
-from . import live, plot, session
+from . import live, plot, session, start
 from .operators import preset_files, preset_fit, preset_info, preset_label
 from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 
@@ -70,7 +70,7 @@ def _draw_source(layout, props) -> None:
     row = layout.row(align=True)
     row.label(text=f"Start: {props.source or '-'}", icon='MATERIAL')
     row.operator("appearance.choose_source", text="", icon='VIEWZOOM')
-    # Other starting points (e.g. "Start from this material", addon/start.py) go here, one row each.
+    start.draw_choices(layout, props.id_data)  # Start from This Material / from a file, and the thumbnail
     row = layout.row(align=True)
     row.operator("appearance.reset", icon='LOOP_BACK')
     if props.applied:

@@ -153,3 +153,26 @@ def set_preview(material: bpy.types.Material, rgba: np.ndarray) -> None:
     height, width = rgba.shape[:2]
     preview.image_size = (width, height)
     preview.image_pixels_float.foreach_set(np.ascontiguousarray(rgba, dtype=np.float32).ravel())
+
+
+def comparison_rgba(original: np.ndarray, start: np.ndarray, mask: np.ndarray, gap: int = 2) -> np.ndarray:
+    """Side-by-side before / after thumbnail: RGBA (h, 2 w + gap, 4) float32, bottom row first (as previews want).
+
+    ``original`` and ``start`` are linear renders (h, w, 3), top row first (:mod:`core.render`), of the
+    material and of its start in the space; ``mask`` (h, w) marks the sphere (transparent elsewhere). Both
+    are exposed alike (the brighter's 99th-percentile luminance to 1) and sRGB-encoded, so a difference in
+    brightness shows.
+    """
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    mask = np.asarray(mask, dtype=bool)
+    level = max(float(np.percentile(np.asarray(img)[mask] @ luma, 99.0)) if mask.any() else 0.0
+                for img in (original, start))
+    k = 1.0 / level if level > 0 else 1.0
+    h, w = mask.shape
+    out = np.zeros((h, 2 * w + gap, 4), dtype=np.float32)
+    for column, img in ((0, original), (w + gap, start)):
+        x = np.clip(np.asarray(img, dtype=np.float64) * k, 0.0, 1.0)
+        srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1.0 / 2.4) - 0.055)
+        out[:, column:column + w, :3] = srgb
+        out[:, column:column + w, 3] = mask
+    return np.ascontiguousarray(out[::-1])

@@ -4,9 +4,9 @@
 Blender fixtures (keep this section to fixtures for tests that drive the real ``bpy`` wheel):
 
 - ``bpy_available``: session; skips the test when ``import bpy`` fails in a fresh interpreter.
-- ``extension_zip``: session; the extension built once with ``tools/build_extension.py``
-  (Blender's ``blender_ext.py build`` + ``validate``) into a temporary folder, so every Blender
-  test installs the same archive users would.
+- ``extension_zip``: session; the development zip (``tools/build_extension.py --dev``: Blender's
+  ``blender_ext.py build`` + ``validate``, no bundled wheels) built once into a temporary folder, so
+  every Blender test installs an archive built the way the users' zips are.
 """
 
 from __future__ import annotations
@@ -33,12 +33,14 @@ def bpy_available() -> None:
 
 @pytest.fixture(scope="session")
 def extension_zip(bpy_available: None, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Build and validate the extension zip once per session; return its path.
+    """Build and validate the development zip (``--dev``: no bundled wheels) once per session; return its path.
 
+    The venv's Python, which is the ``bpy`` wheel's, already has scipy & co., so the wheel-less zip
+    is enough here and needs no network (the release zips are tested in tests/test_packaging.py).
     Built into a temporary folder rather than ``dist/`` so tests never touch the working tree.
     """
     out_dir = tmp_path_factory.mktemp("extension_dist")
-    cmd = [sys.executable, str(blender_helpers.REPO_ROOT / "tools" / "build_extension.py"),
+    cmd = [sys.executable, str(blender_helpers.REPO_ROOT / "tools" / "build_extension.py"), "--dev",
            "--output-dir", str(out_dir)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     if proc.returncode != 0:

@@ -5,20 +5,23 @@
 Runs ``blender_ext.py`` -- the script behind ``blender --command extension build|validate`` --
 straight from the ``bpy`` wheel, so no Blender executable is needed. Two modes::
 
-    # Development zip, no bundled wheels (the default; what the tests and the demo install):
-    .venv/bin/python tools/build_extension.py [--no-wheels]   # -> dist/perceptual_materials-0.1.0.zip
+    # Release zips, one per platform, each with that platform's wheels (the default; what users install):
+    .venv/bin/python tools/build_extension.py                       # -> dist/perceptual_materials-0.1.0-linux_x64.zip, ...
+    .venv/bin/python tools/build_extension.py --platform linux-x64  # just one platform
 
-    # Release zips, one per platform, each with that platform's wheels:
-    .venv/bin/python tools/build_extension.py --fetch-wheels  # -> dist/perceptual_materials-0.1.0-linux_x64.zip, ...
-    .venv/bin/python tools/build_extension.py --fetch-wheels --platform linux-x64
+    # Development zip, no bundled wheels (only on request; what the tests and the demo install):
+    .venv/bin/python tools/build_extension.py --dev   # -> dist/perceptual_materials-0.1.0-dev-no-wheels.zip
 
-Why two: Blender bundles numpy but not scipy, scikit-learn or h5py, so a release zip must carry
-them as wheels (``wheels = [...]`` in ``blender_manifest.toml``). Those wheels are ~170 MB for all
-platforms and are not committed; ``--fetch-wheels`` downloads exactly the files the manifest lists
-(``pip download --only-binary=:all: --no-deps --platform ... --python-version 3.11``), checks each
+Why two: Blender bundles numpy but not scipy, scikit-learn or h5py, so the zip a user installs must
+carry them as wheels (``wheels = [...]`` in ``blender_manifest.toml``); without them the add-on fails
+to register in a stock Blender. Those wheels are ~170 MB for all platforms and are not committed: a
+release build downloads exactly the files the manifest lists (``pip download --only-binary=:all:
+--no-deps --platform ... --python-version 3.11``) into ``wheels/`` (or ``--wheels-dir``), checks each
 file's SHA-256 against ``tools/wheels.lock``, and builds with ``--split-platforms`` so every zip
-holds only its platform's wheels. In the tests and the demo, the venv's Python (which already has
-scipy & co.) is Blender's Python, so the no-wheels zip is enough and needs no network.
+holds only its platform's wheels, as Blender's own ``--split-platforms`` build does. Verified wheels
+already present are reused, so a second build needs no network. In the tests and the demo the venv's
+Python (which already has scipy & co.) is Blender's Python, so the wheel-less ``--dev`` zip is
+enough; its name says it carries no wheels, so nobody mistakes it for the release.
 
 Both modes build from a staging copy of the source tree whose manifest is rewritten (wheels dropped,
 or platforms narrowed to those asked for), because ``blender_ext.py`` always reads the manifest of
@@ -27,8 +30,9 @@ ships. Every zip written is then checked with ``blender_ext.py validate``, with 
 Blender itself passes (``--valid-tags``), which is as strict as ``blender --command extension build``.
 
 ``--update-lock`` rewrites ``tools/wheels.lock`` from freshly downloaded files (after changing the
-manifest's wheel list; review the diff). Prints the zip paths last, one per line; exits non-zero on
-any failure. Deliberately does not import ``bpy`` (slow, and unnecessary: the CLI is plain Python).
+manifest's wheel list; review the diff). Prints the zip paths last, one per line (each with its size
+on stderr); exits non-zero on any failure. Deliberately does not import ``bpy`` (slow, and
+unnecessary: the CLI is plain Python).
 """
 
 from __future__ import annotations
@@ -55,6 +59,8 @@ VALID_TAGS_REL = Path("scripts", "modules", "_bpy_internal", "extensions", "tags
 PYTHON_VERSION = "3.11"
 #: Top-level entries of the checkout never copied to the staging tree (large, and excluded anyway).
 _STAGING_SKIP_TOP = {"out", "dist", "build", "wheels"}
+#: Suffix of the development zip's name: it bundles no wheels and needs a Python that has the dependencies.
+DEV_SUFFIX = "dev-no-wheels"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -247,7 +253,7 @@ def staged_manifest(text: str, platforms: list[str] | None, with_wheels: bool) -
     if not with_wheels:
         # Platforms only restrict where the wheels install; without them the zip runs wherever
         # Blender's Python already has the dependencies (the venv's bpy in tests and the demo).
-        note = "# Development build without bundled wheels (tools/build_extension.py --no-wheels).\n"
+        note = "# Development build without bundled wheels (tools/build_extension.py --dev).\n"
         return note + _replace_array(_replace_array(text, "wheels", None), "platforms", None)
     manifest = tomllib.loads(text)
     wheels = [w for w in manifest.get("wheels", [])
@@ -256,8 +262,8 @@ def staged_manifest(text: str, platforms: list[str] | None, with_wheels: bool) -
     return _replace_array(text, "wheels", wheels)
 
 
-def stage(dest: Path, manifest_text: str, wheels: list[str]) -> None:
-    """Copy the source tree to ``dest`` with ``manifest_text`` as its manifest and ``wheels`` linked in."""
+def stage(dest: Path, manifest_text: str, wheels: list[str], wheels_dir: Path = WHEELS_DIR) -> None:
+    """Copy the source tree to ``dest`` with ``manifest_text`` as its manifest and ``wheels`` (from ``wheels_dir``) linked in."""
 
     def ignore(folder: str, names: list[str]) -> set[str]:
         top = Path(folder).resolve() == REPO_ROOT
@@ -269,9 +275,9 @@ def stage(dest: Path, manifest_text: str, wheels: list[str]) -> None:
         (dest / "wheels").mkdir()
     for name in wheels:
         try:  # a hard link saves copying ~50 MB per platform; fall back across file systems
-            os.link(WHEELS_DIR / name, dest / "wheels" / name)
+            os.link(wheels_dir / name, dest / "wheels" / name)
         except OSError:
-            shutil.copy2(WHEELS_DIR / name, dest / "wheels" / name)
+            shutil.copy2(wheels_dir / name, dest / "wheels" / name)
 
 
 def run(cmd: list[str], label: str | None = None) -> None:
@@ -291,13 +297,14 @@ def build(
         platforms: list[str] | None = None,
         blender_ext: Path | None = None,
         validate: bool = True,
+        wheels_dir: Path = WHEELS_DIR,
 ) -> list[Path]:
     """Build the extension into ``output_dir`` (and validate it); return the zip paths.
 
-    Without wheels: one zip, ``{id}-{version}.zip`` (Blender's default name; release zips always
-    carry a platform suffix, so the two never collide). With wheels (they must already be in
-    ``wheels/``, see :func:`fetch_wheels`): one zip per platform of ``platforms`` (default: the
-    manifest's), ``{id}-{version}-{platform}.zip`` as Blender's ``--split-platforms`` names them.
+    Without wheels: one development zip, ``{id}-{version}-dev-no-wheels.zip`` (the name says what it
+    lacks). With wheels (they must already be in ``wheels_dir``, see :func:`fetch_wheels`): one zip per
+    platform of ``platforms`` (default: the manifest's), ``{id}-{version}-{platform}.zip`` as
+    Blender's ``--split-platforms`` names them.
     """
     blender_ext = blender_ext or find_blender_ext()
     valid_tags = find_valid_tags(blender_ext)
@@ -314,14 +321,14 @@ def build(
             raise SystemExit(f"error: platforms {unknown or platforms} are not in the manifest's platforms list")
         staged = staged_manifest(text, platforms, True)
         wheels = wheel_filenames(tomllib.loads(staged))
-        missing = [w for w in wheels if not (WHEELS_DIR / w).is_file()]
+        missing = [w for w in wheels if not (wheels_dir / w).is_file()]
         if missing:
-            raise SystemExit(f"error: missing wheels {missing}; run with --fetch-wheels")
+            raise SystemExit(f"error: missing wheels {missing} in {wheels_dir}; build without --no-fetch to download them")
         zips = [output_dir / "{:s}-{:s}.zip".format(stem, p.replace("-", "_")) for p in platforms]
         out_args = ["--output-dir", str(output_dir), "--split-platforms"]
     else:
         staged, wheels = staged_manifest(text, None, False), []
-        zips = [output_dir / f"{stem}.zip"]
+        zips = [output_dir / f"{stem}-{DEV_SUFFIX}.zip"]
         out_args = ["--output-filepath", str(zips[0])]
     # The CLI writes to a dot-prefixed temp file and renames, but an old archive would still
     # be reported as success if the build silently wrote elsewhere; remove it first.
@@ -330,7 +337,7 @@ def build(
 
     with tempfile.TemporaryDirectory(prefix="pm-stage-") as tmp:
         source = Path(tmp) / "src"
-        stage(source, staged, wheels)
+        stage(source, staged, wheels, wheels_dir)
         run([sys.executable, str(blender_ext), "build", "--source-dir", str(source), *out_args, *tags_args])
     for path in zips:
         if not path.is_file():
@@ -340,39 +347,61 @@ def build(
     return zips
 
 
+def _size(path: Path) -> str:
+    """A zip's size as people read it (KB below 1 MB, else MB with one decimal; 1 MB = 10^6 bytes)."""
+    n = path.stat().st_size
+    return f"{n / 1e3:.0f} KB" if n < 1e6 else f"{n / 1e6:.1f} MB"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output-dir", type=Path, default=REPO_ROOT / "dist",
                         help="where to write the zips (default: dist/)")
     mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--no-wheels", action="store_true",
-                      help="one zip without bundled wheels, for tests and the demo (the default)")
+    mode.add_argument("--dev", "--no-wheels", action="store_true", dest="dev",
+                      help="build only the development zip, without bundled wheels "
+                           "(<id>-<version>-dev-no-wheels.zip; for the tests and the demo, NOT for users)")
     mode.add_argument("--fetch-wheels", action="store_true",
-                      help="download the manifest's wheels (verified against tools/wheels.lock) and build "
-                           "one release zip per platform")
+                      help="release zips (the default; kept for older scripts)")
     mode.add_argument("--update-lock", action="store_true",
                       help="download the manifest's wheels and rewrite tools/wheels.lock, then stop")
     parser.add_argument("--platform", action="append", dest="platforms", metavar="PLATFORM",
-                        help="with --fetch-wheels: build only this platform (repeatable; e.g. linux-x64)")
+                        help="release build: only this platform (repeatable; e.g. linux-x64)")
+    parser.add_argument("--wheels-dir", type=Path, default=WHEELS_DIR,
+                        help="where verified wheels are kept between builds (default: wheels/)")
+    parser.add_argument("--no-fetch", action="store_true",
+                        help="release build: use only the wheels already in --wheels-dir (no network)")
     parser.add_argument("--blender-ext", type=Path, default=None,
                         help="path to blender_ext.py (default: the one in the installed bpy wheel)")
     parser.add_argument("--no-validate", action="store_true", help="skip the validate step")
     args = parser.parse_args(argv)
-    if args.platforms and not args.fetch_wheels:
-        parser.error("--platform needs --fetch-wheels")
+    if args.platforms and args.dev:
+        parser.error("--platform applies to the release build, not to --dev")
 
     manifest = load_manifest()
+    wheels_dir = args.wheels_dir.resolve()
     if args.update_lock:
-        update_lock(wheel_filenames(manifest))
+        update_lock(wheel_filenames(manifest), wheels_dir)
         return 0
     unknown = sorted(set(args.platforms or ()) - set(manifest.get("platforms", [])))
     if unknown:
         parser.error(f"--platform {', '.join(unknown)}: not in the manifest's platforms {manifest.get('platforms')}")
-    if args.fetch_wheels:
+    release = not args.dev
+    if release:
         wanted = staged_manifest(MANIFEST.read_text(), args.platforms or manifest.get("platforms", []), True)
-        fetch_wheels(wheel_filenames(tomllib.loads(wanted)), read_lock())
-    zips = build(args.output_dir.resolve(), with_wheels=args.fetch_wheels, platforms=args.platforms,
-                 blender_ext=args.blender_ext, validate=not args.no_validate)
+        names = wheel_filenames(tomllib.loads(wanted))
+        lock = read_lock()
+        if args.no_fetch:
+            bad = [n for n in names if not ((wheels_dir / n).is_file() and sha256(wheels_dir / n) == lock.get(n))]
+            if bad:
+                raise SystemExit(f"error: --no-fetch: {len(bad)} wheels missing or unverified in {wheels_dir} "
+                                 f"(first: {bad[0]}); build without --no-fetch to download them")
+        else:
+            fetch_wheels(names, lock, wheels_dir)
+    zips = build(args.output_dir.resolve(), with_wheels=release, platforms=args.platforms,
+                 blender_ext=args.blender_ext, validate=not args.no_validate, wheels_dir=wheels_dir)
+    for path in zips:
+        print(f"built {path.name}: {_size(path)}", file=sys.stderr)
     for path in zips:
         print(path)
     return 0
