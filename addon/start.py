@@ -170,8 +170,8 @@ def read_principled(material) -> tuple[dict, list[str]]:
     values, notes = {}, []
     for field, names, is_colour in _SOCKETS:
         socket = next((node.inputs[n] for n in names if n in node.inputs), None)
-        if socket is None or (not is_colour and getattr(socket, "type", "VALUE") == 'RGBA'):
-            continue  # Blender 3's float "Specular Tint" / "Sheen Tint": left at the default
+        if socket is None or is_colour != (socket.type == 'RGBA'):
+            continue  # e.g. Blender 3's float "Specular Tint" / "Sheen Tint": left at the default
         value = None
         if socket.is_linked:
             value, used = _linked_value(socket, is_colour)

@@ -157,7 +157,10 @@ def _():
     queued = [job.key for job in session.jobs()]
     session.wait(60)
     loaded = session.cached(target)
-    return {"returned": sorted(returned), "jobs": queued, "state": state(),
+    # The material has its own Principled BSDF: choosing a space changes nothing until a start is picked.
+    waiting = {"source": material().perceptual.source, "surface_from": surface_from(), "applied": material().perceptual.applied}
+    bpy.ops.appearance.choose_source(source=loaded.space.library_names[0])
+    return {"returned": sorted(returned), "jobs": queued, "state": state(), "waiting": waiting,
             "label": loaded.space.label, "library": list(loaded.space.library_names),
             "attributes": list(loaded.space.attributes), "surface_from": surface_from(),
             "node_names": sorted(n.name for n in material().node_tree.nodes),
@@ -348,6 +351,7 @@ def _():
     with bpy.context.temp_override(material=other):
         returned = bpy.ops.appearance.use_human_space()
         session.wait(60)
+        bpy.ops.appearance.choose_source(source="m00")  # its own Principled BSDF waits for a choice of start
         draw = bh.draw_panel(bpy.types.APPEARANCE_PT_material, bpy.context)
     props = other.perceptual
     outcome = {"returned": sorted(returned), "kind": props.space_kind, "label": props.space_label,
@@ -506,6 +510,7 @@ def test_builtin_space_is_prepared_in_a_job_and_applied_beside_the_users_nodes(u
     built = steps(ui, "builtin")
     assert built["returned"] == ["FINISHED"] and built["jobs"] == ["builtin"]
     state = built["state"]
+    assert built["waiting"] == {"source": "", "surface_from": ui["original_surface"], "applied": False}
     assert state["kind"] == "BUILTIN" and state["source"] == built["library"][0] == "m00"
     assert state["applied"] and state["pixels"] is not None
     assert built["surface_from"] == "PM Lookup BRDF"

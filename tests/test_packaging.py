@@ -2,15 +2,17 @@
 """Packaging: the manifest, its wheel list and lock, and what the built zip holds.
 
 The manifest and lock checks need no Blender. The zip checks use the session's development zip
-(``extension_zip``: ``tools/build_extension.py`` in its default no-wheels mode) and Blender's own
-CLI. ``PM_TEST_WHEELS=1`` adds the slow release build: the linux-x64 wheels downloaded (verified
-against the lock), the zip built, validated and installed into a ``bpy`` user repository.
+(``extension_zip``: ``tools/build_extension.py --dev``, no wheels) and Blender's own CLI. The release
+tests build the linux-x64 zip once (``tools/build_extension.py --platform linux-x64``, the default
+mode: wheels fetched from PyPI into a cache and verified against the lock) and install it into a
+``bpy`` whose Python cannot import scipy, scikit-learn or h5py, as in a stock Blender.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -214,47 +216,152 @@ def test_installed_extension_has_its_presets_and_imports_the_core(extension_zip,
 
 
 # ------------------------------------------------------------------------------------------------
-# The release build (slow, downloads ~50 MB once into wheels/)
+# The release build (downloads the linux-x64 wheels, ~50 MB, once into a cache in the temp folder)
 
-WHEEL_INSTALL_SCRIPT = r'''
+#: Distributions a stock Blender's Python lacks; the release zip must bring them as wheels.
+NOT_IN_BLENDER = ("scipy", "sklearn", "h5py", "joblib", "threadpoolctl", "narwhals")
+
+#: Put first on PYTHONPATH: makes the test environment's copies of NOT_IN_BLENDER unimportable, so the
+#: add-on can only import them from the wheels Blender unpacked for it, as in a stock Blender.
+BLOCKER = r"""
+import importlib.machinery
 import os
 import sys
-from pathlib import Path
+
+BLOCKED = set(os.environ["PM_BLOCKED_MODULES"].split(","))
+HIDDEN = [os.path.realpath(p) for p in os.environ["PM_BLOCKED_SITE"].split(os.pathsep) if p]
+
+
+def _hidden(entry):
+    real = os.path.realpath(entry or os.curdir)
+    return any(real == h or real.startswith(h + os.sep) for h in HIDDEN)
+
+
+class StockBlenderFinder:
+    # Top-level imports of the blocked names search sys.path without the test environment's site-packages.
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if path is not None or name not in BLOCKED:
+            return None  # submodules follow their parent's __path__
+        spec = importlib.machinery.PathFinder.find_spec(name, [p for p in sys.path if not _hidden(p)])
+        if spec is None:
+            raise ModuleNotFoundError(f"No module named {name!r} (not in a stock Blender)", name=name)
+        return spec
+
+
+sys.meta_path.insert(0, StockBlenderFinder)
+"""
+
+RELEASE_SCRIPT = r"""
+import os
+import sys
 
 import bpy
+import numpy as np
 
 import blender_helpers as bh
 
-module = bh.install_extension(sys.argv[1], repo_module="pm_wheels")
-# Blender unpacks an extension's wheels into one site-packages under the user extensions folder.
-found = sorted(str(p.relative_to(os.environ["BLENDER_USER_EXTENSIONS"]))
-               for p in Path(os.environ["BLENDER_USER_EXTENSIONS"]).rglob("site-packages/*")
-               if p.name.removesuffix(".py") in ("scipy", "sklearn", "h5py", "joblib", "threadpoolctl", "narwhals"))
-bh.emit({"enabled": module in bpy.context.preferences.addons, "found": found})
-'''
+zip_path, space_path = sys.argv[1:3]
+out = {}
+try:
+    import scipy  # noqa: F401
+    out["scipy_before_install"] = scipy.__file__
+except ImportError as exc:
+    out["scipy_before_install"] = None
+    out["block_message"] = str(exc)
+module = bh.install_extension(zip_path, repo_module="pm_release")
+addon = sys.modules[module + ".addon"]
+ext_root = os.path.realpath(os.environ["BLENDER_USER_EXTENSIONS"])
+out["enabled"] = module in bpy.context.preferences.addons
+import scipy, sklearn, h5py  # noqa: E401  (what the add-on uses, now from the unpacked wheels)
+out["from_wheels"] = {m.__name__: os.path.realpath(m.__file__).startswith(ext_root) for m in (scipy, sklearn, h5py)}
+mat = bpy.data.materials.new("Release")
+if mat.node_tree is None:
+    mat.use_nodes = True
+obj = bpy.data.objects.new("Release", bpy.data.meshes.new("Release"))
+obj.data.materials.append(mat)
+bpy.context.scene.collection.objects.link(obj)
+bpy.context.view_layer.objects.active = obj
+out["load"] = sorted(bpy.ops.appearance.load_space(filepath=space_path))
+out["start"] = sorted(bpy.ops.appearance.choose_source(source="m00"))
+p = mat.perceptual
+image = addon.nodes.lut_image(p.node_group)
+before = addon.nodes.lut_pixels(image).copy()
+lab = list(p.lab)
+p.glossy = min(1.0, p.glossy + 0.2)
+addon.live.flush()
+out["lab_changed"] = list(p.lab) != lab
+out["pixels_changed"] = float(np.abs(addon.nodes.lut_pixels(image) - before).max())
+out["status"] = p.status
+bh.emit(out)
+"""
+
+
+@pytest.fixture(scope="session")
+def linux_release_zip(bpy_available, tmp_path_factory) -> tuple[Path, str]:
+    """The linux-x64 release zip, built once per session; ``(path, build stdout)``.
+
+    The wheels are kept between runs in ``<temp>/perceptual-materials-wheels`` (each verified against
+    tools/wheels.lock by the tool before use), so only the first run downloads them from PyPI.
+    """
+    import tempfile
+
+    wheels = Path(tempfile.gettempdir()) / "perceptual-materials-wheels"
+    out = tmp_path_factory.mktemp("release_dist")
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "build_extension.py"), "--platform", "linux-x64",
+                           "--wheels-dir", str(wheels), "--output-dir", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    if proc.returncode != 0:
+        pytest.fail("release build failed:\n" + proc.stdout[-3000:] + proc.stderr[-3000:], pytrace=False)
+    return Path(proc.stdout.strip().splitlines()[-1]), proc.stdout + proc.stderr
 
 
 @pytest.mark.blender
-@pytest.mark.skipif(os.environ.get("PM_TEST_WHEELS") != "1", reason="slow release build; set PM_TEST_WHEELS=1")
-def test_release_build_for_linux_fetches_verified_wheels_and_installs(tmp_path):
-    out = tmp_path / "dist"
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "build_extension.py"), "--fetch-wheels",
-                           "--platform", "linux-x64", "--output-dir", str(out)],
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    zip_path = Path(proc.stdout.strip().splitlines()[-1])
+def test_default_build_is_the_release_zip_with_verified_wheels(linux_release_zip):
+    zip_path, log = linux_release_zip
     assert zip_path.name == "{}-{}-linux_x64.zip".format(MANIFEST["id"], MANIFEST["version"])
-    assert "Success parsing TOML" in proc.stdout  # blender_ext.py validate ran on it
+    assert "Success parsing TOML" in log  # blender_ext.py validate ran on it
+    assert f"built {zip_path.name}: " in log and " MB" in log  # the size is printed
     lock = be.read_lock()
     with zipfile.ZipFile(zip_path) as zf:
         wheels = [n for n in zf.namelist() if n.endswith(".whl")]
         for name in wheels:
-            digest = hashlib.sha256(zf.read(name)).hexdigest()
-            assert digest == lock[Path(name).name], name
+            assert hashlib.sha256(zf.read(name)).hexdigest() == lock[Path(name).name], name
         generated = tomllib.loads(zf.read("blender_manifest.toml").decode())["build"]["generated"]
     assert len(wheels) == len(BINARY) + len(PURE)
     assert generated["platforms"] == ["linux-x64"]
-    result = blender_helpers.run_bpy_script(WHEEL_INSTALL_SCRIPT, tmp_path, str(zip_path), timeout=300)
-    assert result["enabled"]
-    found = {Path(p).name.removesuffix(".py") for p in result["found"]}
-    assert found == {"scipy", "sklearn", "h5py", "joblib", "threadpoolctl", "narwhals"}
+
+
+@pytest.mark.blender
+def test_dev_zip_says_it_has_no_wheels(extension_zip):
+    assert extension_zip.name == "{}-{}-dev-no-wheels.zip".format(MANIFEST["id"], MANIFEST["version"])
+
+
+@pytest.mark.blender
+def test_release_zip_works_in_a_blender_without_scipy_sklearn_h5py(linux_release_zip, synthetic_space, tmp_path):
+    """As in a stock Blender: the add-on enables, imports its dependencies from the bundled wheels, edits."""
+    import site
+
+    zip_path, _ = linux_release_zip
+    space = tmp_path / "space.npz"
+    synthetic_space.save(space)
+    blocker = tmp_path / "blocker"
+    blocker.mkdir()
+    (blocker / "sitecustomize.py").write_text(BLOCKER)
+    script = tmp_path / "bpy_script.py"
+    script.write_text(RELEASE_SCRIPT)
+    env = blender_helpers.blender_env(tmp_path)
+    env["PYTHONPATH"] = os.pathsep.join([str(blocker), env["PYTHONPATH"]])
+    env["PM_BLOCKED_MODULES"] = ",".join(NOT_IN_BLENDER)
+    env["PM_BLOCKED_SITE"] = os.pathsep.join([*site.getsitepackages(), site.getusersitepackages()])
+    proc = subprocess.run([sys.executable, str(script), str(zip_path), str(space)], capture_output=True, text=True,
+                          timeout=600, env=env, cwd=str(tmp_path))
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith(blender_helpers.RESULT_MARKER)]
+    assert lines, proc.stdout[-3000:] + proc.stderr[-3000:]
+    result = json.loads(lines[-1][len(blender_helpers.RESULT_MARKER):])
+    assert result["scipy_before_install"] is None, "the blocker let the test environment's scipy through"
+    assert result["enabled"], proc.stderr[-3000:]
+    assert result["from_wheels"] == {"scipy": True, "sklearn": True, "h5py": True}
+    assert result["load"] == ["FINISHED"] and result["start"] == ["FINISHED"]
+    assert result["lab_changed"] and result["pixels_changed"] > 1e-4, result
+    assert "Traceback" not in proc.stdout + proc.stderr

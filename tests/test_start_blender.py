@@ -1,0 +1,258 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Starting from the artist's own material, end to end through the real ``bpy`` wheel.
+
+One ``bpy`` subprocess installs the development zip, makes "My Red" (a red Principled BSDF with a
+Value node driving its roughness) and "My Wood" (an image texture in Base Color), chooses the small
+synthetic control space from a file, and then, as an artist would: checks that choosing the space
+changed nothing, starts from the material, drags a slider, resets, reverts, and tries the explicit
+library and file starts. The node trees are compared as plain data (nodes, their input values and
+links) before and after.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+import blender_helpers
+
+pytestmark = pytest.mark.blender
+
+SCRIPT = r'''
+import sys
+import traceback
+
+import bpy
+import numpy as np
+
+import blender_helpers as bh
+
+zip_path, space_path, root = sys.argv[1:4]
+result = {"errors": {}, "steps": {}}
+
+
+def tree(material):
+    """The node tree as plain data: nodes (type, inputs' values and links) and links."""
+    out = {}
+    for node in material.node_tree.nodes:
+        inputs = {}
+        for s in node.inputs:
+            value = getattr(s, "default_value", None)
+            inputs[s.identifier] = [round(float(v), 6) for v in value] if hasattr(value, "__len__") else (
+                None if value is None else round(float(value), 6))
+        out[node.name] = {"type": node.bl_idname, "inputs": inputs}
+    links = sorted([l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier]
+                   for l in material.node_tree.links)
+    return {"nodes": out, "links": links}
+
+
+def surface_from(material):
+    out = next(n for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial" and n.is_active_output)
+    s = out.inputs["Surface"]
+    return s.links[0].from_node.name if s.is_linked else None
+
+
+def state(material):
+    p = material.perceptual
+    return {"source": p.source, "status": p.status, "applied": p.applied, "lab": [round(v, 4) for v in p.lab],
+            "glossy": p.glossy, "surface_from": surface_from(material)}
+
+
+def make(name):
+    m = bpy.data.materials.new(name)
+    if m.node_tree is None:  # Blender 4.5
+        m.use_nodes = True
+    bsdf = next(n for n in m.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    return m, bsdf
+
+
+def activate(material):
+    obj = bpy.data.objects.new("Obj " + material.name, bpy.data.meshes.new("Mesh " + material.name))
+    obj.data.materials.append(material)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+
+
+try:
+    module = bh.install_extension(zip_path, repo_module="pm_start")
+    addon = sys.modules[module + ".addon"]
+    live, start = addon.live, addon.start
+    red, bsdf = make("My Red")
+    bsdf.inputs["Base Color"].default_value = (0.6, 0.03, 0.03, 1.0)
+    value = red.node_tree.nodes.new("ShaderNodeValue")
+    value.name = "Rough Value"
+    value.outputs[0].default_value = 0.3
+    red.node_tree.links.new(value.outputs[0], bsdf.inputs["Roughness"])
+    activate(red)
+    original = tree(red)
+except Exception:
+    result["errors"]["setup"] = traceback.format_exc()
+    bh.emit(result)
+    raise SystemExit(0)
+
+
+def step(name):
+    def run(function):
+        try:
+            result["steps"][name] = function()
+        except Exception:
+            result["errors"][name] = traceback.format_exc()
+    return run
+
+
+@step("bind")
+def _():
+    returned = bpy.ops.appearance.load_space(filepath=space_path)
+    return {"returned": sorted(returned), "state": state(red), "tree_unchanged": tree(red) == original,
+            "panel": bh.draw_panel(bpy.types.APPEARANCE_PT_main, bpy.context)}
+
+
+@step("start")
+def _():
+    returned = bpy.ops.appearance.start_from_material()
+    s = state(red)
+    preview = start.comparison_preview(red)
+    return {"returned": sorted(returned), "state": s, "preview": None if preview is None else list(preview.image_size),
+            "user_nodes_kept": all(n in red.node_tree.nodes for n in original["nodes"]),
+            "panel": bh.draw_panel(bpy.types.APPEARANCE_PT_main, bpy.context)}
+
+
+@step("slider")
+def _():
+    p = red.perceptual
+    before = state(red)
+    p.glossy = min(1.0, p.glossy + 0.2)
+    live.flush()
+    return {"before": before, "after": state(red)}
+
+
+@step("reset")
+def _():
+    started = result["steps"]["start"]["state"]
+    returned = bpy.ops.appearance.reset()
+    return {"returned": sorted(returned), "lab_back": state(red)["lab"] == started["lab"], "state": state(red)}
+
+
+@step("revert")
+def _():
+    returned = bpy.ops.appearance.revert()
+    return {"returned": sorted(returned), "tree_identical": tree(red) == original, "state": state(red)}
+
+
+@step("texture")
+def _():
+    wood, wood_bsdf = make("My Wood")
+    image = bpy.data.images.new("wood", 4, 4, float_buffer=True)
+    image.pixels.foreach_set(np.tile([0.4, 0.2, 0.1, 1.0], 16).astype(np.float32))
+    tex = wood.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    wood.node_tree.links.new(tex.outputs["Color"], wood_bsdf.inputs["Base Color"])
+    noise = wood.node_tree.nodes.new("ShaderNodeTexNoise")
+    wood.node_tree.links.new(noise.outputs["Fac"], wood_bsdf.inputs["Metallic"])
+    values, notes = start.read_principled(wood)
+    with bpy.context.temp_override(material=wood):
+        bpy.ops.appearance.load_space(filepath=space_path)
+        returned = bpy.ops.appearance.start_from_material()
+    return {"values": values, "notes": notes, "returned": sorted(returned), "status": wood.perceptual.status}
+
+
+@step("explicit_choices")
+def _():
+    library = bpy.ops.appearance.choose_source(source="m03")
+    after_library = state(red)
+    missing = None
+    try:
+        bpy.ops.appearance.start_from_file(filepath=root + "/no-such.binary")
+    except RuntimeError as exc:
+        missing = str(exc)
+    other, _ = make("My Glass")
+    glass = other.node_tree.nodes.new("ShaderNodeBsdfGlass")
+    out = next(n for n in other.node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    other.node_tree.links.new(glass.outputs[0], out.inputs["Surface"])
+    try:
+        start.read_principled(other)
+        not_principled = None
+    except ValueError as exc:
+        not_principled = str(exc)
+    return {"library": sorted(library), "after_library": after_library, "missing_file": missing,
+            "not_principled": not_principled}
+
+
+bh.emit(result)
+'''
+
+
+@pytest.fixture(scope="module")
+def run(extension_zip, synthetic_space, tmp_path_factory):
+    root = tmp_path_factory.mktemp("bpy_start")
+    space = root / "synthetic-space.npz"
+    synthetic_space.save(space)
+    result = blender_helpers.run_bpy_script(SCRIPT, root, str(extension_zip), str(space), str(root), timeout=300)
+    if "setup" in result["errors"]:
+        pytest.fail("setup failed:\n" + result["errors"]["setup"] + result["_stderr"][-3000:], pytrace=False)
+    return result
+
+
+def steps(run, name):
+    if name in run["errors"]:
+        pytest.fail(f"step {name!r} raised:\n{run['errors'][name]}", pytrace=False)
+    return run["steps"][name]
+
+
+def operators(calls):
+    return [args[0] for _, m, args, _ in calls if m == "operator"]
+
+
+def test_choosing_a_space_changes_nothing_and_offers_this_material_first(run):
+    b = steps(run, "bind")
+    assert b["returned"] == ["FINISHED"]
+    assert b["tree_unchanged"] and b["state"]["surface_from"] == "Principled BSDF"
+    assert b["state"]["source"] == "" and not b["state"]["applied"]
+    assert "Choose a start" in b["state"]["status"]
+    ops = operators(b["panel"])
+    assert {"appearance.start_from_material", "appearance.choose_source", "appearance.start_from_file"} <= set(ops)
+
+
+def test_start_from_this_material_reports_the_match_and_what_it_used(run):
+    s = steps(run, "start")
+    assert s["returned"] == ["FINISHED"]
+    state = s["state"]
+    assert state["source"] == "My Red (its Principled BSDF)" and state["applied"]
+    assert state["surface_from"] == "PM Lookup BRDF" and s["user_nodes_kept"]
+    assert "start matches your material within \N{GREEK CAPITAL LETTER DELTA}E" in state["status"]
+    assert "Roughness: used the value of node 'Rough Value'" in state["status"]
+    assert s["preview"] == [66, 32]  # before | gap | after, 32 x 32 each
+
+
+def test_a_slider_moves_the_material_from_its_own_start(run):
+    s = steps(run, "slider")
+    assert s["before"]["lab"] == steps(run, "start")["state"]["lab"]  # the edit began at the user's material
+    assert s["after"]["lab"] != s["before"]["lab"]
+
+
+def test_reset_returns_to_the_material_and_revert_restores_the_tree_exactly(run):
+    r = steps(run, "reset")
+    assert r["returned"] == ["FINISHED"] and r["lab_back"]
+    v = steps(run, "revert")
+    assert v["returned"] == ["FINISHED"] and v["tree_identical"]
+    assert v["state"]["surface_from"] == "Principled BSDF"
+
+
+def test_texture_and_link_inputs_say_what_was_used(run):
+    t = steps(run, "texture")
+    assert t["returned"] == ["FINISHED"]
+    assert t["values"]["base_color"] == pytest.approx([0.4, 0.2, 0.1], abs=1e-6)  # a float image: linear already
+    notes = " ".join(t["notes"])
+    assert "Base Color: used the average colour of image 'wood'" in notes
+    assert "Metallic: used its own value (it is driven by 'Noise Texture'" in notes
+    assert "average colour of image" in t["status"]
+
+
+def test_library_and_file_starts_stay_explicit_choices(run):
+    e = steps(run, "explicit_choices")
+    assert e["library"] == ["FINISHED"] and e["after_library"]["source"] == "m03"
+    assert e["missing_file"] is not None and "not found" in e["missing_file"]
+    assert e["not_principled"] is not None and "not a Principled BSDF" in e["not_principled"]
+
+
+def test_no_tracebacks_in_blender_output(run):
+    assert "Traceback" not in run["_stdout"] + run["_stderr"]
