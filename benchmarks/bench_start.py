@@ -65,11 +65,13 @@ def main(argv=None) -> int:
     print("-" * len(header))
     for name, inputs in MATERIALS.items():
         start, t_start, c_start = _timed(start_from_principled, space, inputs)
+        # The projection before the hull, rendered apart (the add-on does not): the basis' share of the gap.
+        d_proj = start_from_principled(space, inputs, compare_projection=True).delta_e_projection
         values = dict(zip(space.attributes, space.attribute_values(coordinates(start.lab)).tolist(), strict=True))
         target = values["glossy"] + (0.2 if values["glossy"] <= 0.8 else -0.2)
         outcome, t_solve, _ = _timed(edit, space, start.lab, {"glossy": target})
         _, t_bake, _ = _timed(baker, space.basis.from_lab(outcome.lab))
-        print(f"{name:18s} {start.delta_e:8.2f} {start.delta_e_projection:8.2f} {start.hull_distance:6.3f} "
+        print(f"{name:18s} {start.delta_e:8.2f} {d_proj:8.2f} {start.hull_distance:6.3f} "
               f"{t_start:8.2f} {c_start:6.2f} {t_solve:8.3f} {t_bake:7.3f} {t_start + t_solve + t_bake:15.2f}")
         steps = ", ".join(f"{k} {v:.2f} s" for k, v in start.seconds.items())
         print(f"{'':18s} steps: {steps}" + (f"; notes: {'; '.join(start.notes)}" if start.notes else ""))

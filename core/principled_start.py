@@ -327,10 +327,12 @@ def into_hull(space: ControlSpace, lab: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def start_from_principled(space: ControlSpace, inputs: PrincipledInputs | dict, *, match: bool = True,
-                          size: int = MATCH_SIZE) -> Start:
+                          size: int = MATCH_SIZE, compare_projection: bool = False) -> Start:
     """The start of ``inputs`` in ``space`` (module docstring): tabulate, project, move into the hull, compare.
 
     ``match=False`` skips the renders (``delta_e`` then NaN), for callers that only need the point.
+    ``compare_projection`` also renders the projection before the hull (``delta_e_projection``; else NaN
+    when the hull moved the point), to tell the basis' error from the hull's.
     """
     if isinstance(inputs, dict):
         inputs = PrincipledInputs.from_dict(inputs)
@@ -353,10 +355,10 @@ def start_from_principled(space: ControlSpace, inputs: PrincipledInputs | dict, 
         ours = render(merl_brdf(_table_of(space, lab)), env, camera, **kw)
         mask = erode(original.mask, 1)
         start.delta_e = mean_delta_e(original.image, ours.image, mask)
-        if start.hull_distance > 1e-9:
+        if start.hull_distance > 1e-9 and compare_projection:
             plain = render(merl_brdf(_table_of(space, projected)), env, camera, **kw)
             start.delta_e_projection = mean_delta_e(original.image, plain.image, mask)
-        else:
+        elif start.hull_distance <= 1e-9:
             start.delta_e_projection = start.delta_e
         start.images = {"original": original.image, "start": ours.image, "mask": original.mask}
         seconds["match"] = time.perf_counter() - t0

@@ -101,7 +101,7 @@ def test_start_is_inside_the_hull_and_keeps_the_chromaticity(synthetic_space):
 def test_match_figure_is_small_for_the_material_and_large_against_another(default_space):
     """The figure measures closeness: a red plastic's start is near it, far from a green metal's render."""
     red = {"base_color": [0.6, 0.03, 0.03], "roughness": 0.3}
-    start = start_from_principled(default_space, red)
+    start = start_from_principled(default_space, red, compare_projection=True)
     assert np.isfinite(start.delta_e) and start.delta_e < 5.0, start.delta_e
     assert start.delta_e_projection <= start.delta_e + 1.0  # the hull moves a start little for a plastic
     images = start.images
