@@ -13,8 +13,9 @@ add-on's lookup node group (:mod:`addon.nodes`, as live editing does) and the re
 Principled BSDF with the same engines separate the engines' own difference from the node group's: if a
 Principled material differs between EEVEE and Cycles as much as the baked one does, the gap is EEVEE's
 lighting (its world light probe: spherical-harmonic diffuse and prefiltered, split-sum glossy
-reflections, no per-sample ray tracing), not the lookup texture. Prints the mean CIEDE2000 over the
-sphere (silhouette pixels dropped) of each pair, and the render times.
+reflections, no per-sample ray tracing), not the lookup texture. A second Cycles render with another
+seed gives the noise floor of the comparison. Prints the mean CIEDE2000 over the sphere (silhouette
+pixels dropped) of each pair, and the render times.
 
 Headless, EEVEE needs an OpenGL (EGL) context: with a GPU driver it renders in seconds; on CPU only
 through Mesa's software rasteriser, whose shader compilation can take minutes. Exit code 2 with a one-line
@@ -69,6 +70,7 @@ def main(argv=None) -> int:
     from perceptual_materials.core import hdri, imagediff
     from perceptual_materials.core.bake import CoefficientBaker
     from perceptual_materials.core.controlspace import ControlSpace
+    from perceptual_materials.core.render import Camera, trace
 
     engine = eevee_engine(bpy)
     if engine is None:
@@ -98,11 +100,16 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             out[label] = render_scene.render_to_array(scene)
             out[label + "_s"] = time.perf_counter() - t
-        if mask is None:
-            lum = out["cycles"].sum(axis=2)
-            mask = imagediff.erode(np.abs(lum - lum[0, 0]) > 1e-6, 2)  # the sphere, not the background
+        if mask is None:  # the sphere as the numpy camera sees it (the scene's camera), silhouette dropped
+            mask = imagediff.erode(trace(Camera(width=args.size, height=args.size), "sphere")[0], 2)
         de = imagediff.summary(imagediff.ciede2000(out["cycles"], out["eevee"], mask), mask)["mean"]
-        return de, out["cycles_s"], out["eevee_s"]
+        # Cycles against itself with another noise seed: the part of the gap that is sampling noise.
+        scene.render.engine = "CYCLES"
+        scene.cycles.seed = 1
+        again = render_scene.render_to_array(scene)
+        scene.cycles.seed = 0
+        noise = imagediff.summary(imagediff.ciede2000(out["cycles"], again, mask), mask)["mean"]
+        return de, noise, out["cycles_s"], out["eevee_s"]
 
     print(f"Blender {bpy.app.version_string}, {engine} vs CYCLES, {args.size}x{args.size}, {args.samples} samples, "
           f"HDRI {args.hdri}")
@@ -111,14 +118,18 @@ def main(argv=None) -> int:
         group = nodes.ensure_lut_node_group(bake, f"PM {name}")
         material = bpy.data.materials.new(f"baked {name}")
         nodes.assign_to_material(material, group)
-        de, tc, te = both(material)
-        rows.append({"material": name, "kind": "baked", "mean_ciede2000": de, "cycles_s": tc, "eevee_s": te})
-        print(f"baked {name:28s} mean dE2000 EEVEE vs Cycles {de:5.2f}   (Cycles {tc:.1f} s, EEVEE {te:.1f} s)")
+        de, noise, tc, te = both(material)
+        rows.append({"material": name, "kind": "baked", "mean_ciede2000": de, "cycles_noise": noise,
+                     "cycles_s": tc, "eevee_s": te})
+        print(f"baked {name:28s} mean dE2000 EEVEE vs Cycles {de:5.2f}, Cycles vs Cycles (noise) {noise:5.2f}"
+              f"   (Cycles {tc:.1f} s, EEVEE {te:.1f} s)")
     for label, material in (("diffuse", render_scene.diffuse_material((0.5, 0.5, 0.5))),
                             ("glossy r=0.3", render_scene.glossy_material(0.3))):
-        de, tc, te = both(material)
-        rows.append({"material": label, "kind": "plain BSDF", "mean_ciede2000": de, "cycles_s": tc, "eevee_s": te})
-        print(f"plain {label:28s} mean dE2000 EEVEE vs Cycles {de:5.2f}   (Cycles {tc:.1f} s, EEVEE {te:.1f} s)")
+        de, noise, tc, te = both(material)
+        rows.append({"material": label, "kind": "plain BSDF", "mean_ciede2000": de, "cycles_noise": noise,
+                     "cycles_s": tc, "eevee_s": te})
+        print(f"plain {label:28s} mean dE2000 EEVEE vs Cycles {de:5.2f}, Cycles vs Cycles (noise) {noise:5.2f}"
+              f"   (Cycles {tc:.1f} s, EEVEE {te:.1f} s)")
     baked = [r["mean_ciede2000"] for r in rows if r["kind"] == "baked"]
     plain = [r["mean_ciede2000"] for r in rows if r["kind"] != "baked"]
     print(f"baked: mean dE {np.mean(baked):.2f} (range {min(baked):.2f}-{max(baked):.2f}); plain BSDFs: "
