@@ -475,7 +475,8 @@ def test_preferences_list_every_known_space_with_rated_or_predicted(guards):
 
 def test_the_human_button_uses_a_loaded_human_rated_file(guards):
     s = steps(guards, "spaces")
-    assert s["human"] == ["FINISHED"] and s["human_kind"] == "FILE" and s["human_applied"]
+    # Bound to the file; the material keeps its own Principled BSDF until a start is chosen (addon/start.py).
+    assert s["human"] == ["FINISHED"] and s["human_kind"] == "FILE" and not s["human_applied"]
     assert s["human_path"].endswith("cli-human.npz") and "learned from human ratings" in s["human_label"]
 
 
