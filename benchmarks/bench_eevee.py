@@ -57,9 +57,12 @@ def main(argv=None) -> int:
     parser.add_argument("space", type=Path, help="control space .npz (e.g. the built-in space)")
     parser.add_argument("--materials", nargs="*", help="library materials (default: three spread over it)")
     parser.add_argument("--size", type=int, default=48, help="frame width and height in pixels")
-    parser.add_argument("--samples", type=int, default=64, help="samples per pixel (Cycles and EEVEE)")
+    parser.add_argument("--samples", type=int, default=64, help="EEVEE samples per pixel")
+    parser.add_argument("--cycles-samples", type=int, default=512,
+                        help="Cycles samples per pixel (the reference: its noise floor is printed)")
     parser.add_argument("--hdri", default="courtyard", help="bundled HDRI (stem of a file in studiolights/world)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--no-plain", action="store_true", help="skip the plain Diffuse / Glossy BSDF comparison")
     args = parser.parse_args(argv)
 
     import bpy
@@ -83,7 +86,7 @@ def main(argv=None) -> int:
         print(f"error: --hdri {args.hdri!r}: not one of the bundled {sorted(hdris)}")
         return 2
     baker = CoefficientBaker(space.basis)
-    scene = render_scene.build_scene(hdris[args.hdri], resolution=args.size, samples=args.samples)
+    scene = render_scene.build_scene(hdris[args.hdri], resolution=args.size, samples=args.cycles_samples)
     obj = render_scene.scene_object(scene)
     mask = None
     rows = []
@@ -111,8 +114,8 @@ def main(argv=None) -> int:
         noise = imagediff.summary(imagediff.ciede2000(out["cycles"], again, mask), mask)["mean"]
         return de, noise, out["cycles_s"], out["eevee_s"]
 
-    print(f"Blender {bpy.app.version_string}, {engine} vs CYCLES, {args.size}x{args.size}, {args.samples} samples, "
-          f"HDRI {args.hdri}")
+    print(f"Blender {bpy.app.version_string}, {engine} ({args.samples} samples) vs CYCLES ({args.cycles_samples} "
+          f"samples), {args.size}x{args.size}, HDRI {args.hdri}")
     for name in names:
         bake = baker(space.library_coefficients[space.library_index(name)])
         group = nodes.ensure_lut_node_group(bake, f"PM {name}")
@@ -123,15 +126,16 @@ def main(argv=None) -> int:
                      "cycles_s": tc, "eevee_s": te})
         print(f"baked {name:28s} mean dE2000 EEVEE vs Cycles {de:5.2f}, Cycles vs Cycles (noise) {noise:5.2f}"
               f"   (Cycles {tc:.1f} s, EEVEE {te:.1f} s)")
-    for label, material in (("diffuse", render_scene.diffuse_material((0.5, 0.5, 0.5))),
-                            ("glossy r=0.3", render_scene.glossy_material(0.3))):
+    plain_materials = () if args.no_plain else (("diffuse", render_scene.diffuse_material((0.5, 0.5, 0.5))),
+                                                 ("glossy r=0.3", render_scene.glossy_material(0.3)))
+    for label, material in plain_materials:
         de, noise, tc, te = both(material)
         rows.append({"material": label, "kind": "plain BSDF", "mean_ciede2000": de, "cycles_noise": noise,
                      "cycles_s": tc, "eevee_s": te})
         print(f"plain {label:28s} mean dE2000 EEVEE vs Cycles {de:5.2f}, Cycles vs Cycles (noise) {noise:5.2f}"
               f"   (Cycles {tc:.1f} s, EEVEE {te:.1f} s)")
     baked = [r["mean_ciede2000"] for r in rows if r["kind"] == "baked"]
-    plain = [r["mean_ciede2000"] for r in rows if r["kind"] != "baked"]
+    plain = [r["mean_ciede2000"] for r in rows if r["kind"] != "baked"] or [float("nan")]
     print(f"baked: mean dE {np.mean(baked):.2f} (range {min(baked):.2f}-{max(baked):.2f}); plain BSDFs: "
           f"{np.mean(plain):.2f}. Where the baked gap matches the plain one, it is EEVEE's world lighting "
           "(light-probe approximation), not the lookup texture.")
