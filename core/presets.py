@@ -221,11 +221,12 @@ def stored_result(space: ControlSpace, preset: Preset) -> dict | None:
             raise PresetError(f"{name}: its stored result lacks 'base_lab', which a lightness change needs")
         base = source.copy()
         base[:, 0] = lab[:, 0]
-    # 1e-9 relative: the same arithmetic on the same library, allowing last-bit differences of cbrt.
-    if not np.allclose(base[:, 1:], source[:, 1:], rtol=1e-9, atol=1e-9):
+    # 1e-6 relative: the add-on stores Lab in float32 properties (rounding up to 6e-8 relative), the CLI in
+    # float64; an edited value is still caught.
+    if not np.allclose(base[:, 1:], source[:, 1:], rtol=1e-6, atol=1e-6):
         raise PresetError(f"{name}: its stored result changes the source's colour (a, b) before the colour "
                           "controls; it was edited or damaged: delete 'result' to re-apply the recipe")
-    unchanged = np.allclose(base[:, 0], source[:, 0], rtol=1e-9, atol=1e-9)
+    unchanged = np.allclose(base[:, 0], source[:, 0], rtol=1e-6, atol=1e-6)
     # 1e-6 in coordinates (L / 100): the solve ends inside the hull up to its own rounding.
     if not unchanged and not space.hull.contains(coordinates(base)[None], tol=1e-6)[0]:
         raise PresetError(f"{name}: its stored result lies outside the space's hull; it was edited or damaged: "
