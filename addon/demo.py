@@ -8,7 +8,7 @@ extension is installed. It
    available, else the embedded default, whose attributes are *predicted* (built once, cached);
 2. moves one attribute of a library material (``metallic`` of ``red-fabric``; ``red-fabric2`` on the
    human-rated space) from its start value to a target in equal slider steps, each step an inverse
-   solve from the previous one, as dragging the slider does (:func:`plan_edits`);
+   solve from the start material, as the add-on solves a dragged slider (:func:`plan_edits`);
 3. bakes every step's BRDF into the "PM Lookup BRDF" node group (:mod:`.nodes`) and renders it with
    Cycles on a sphere under a bundled HDRI (:mod:`.render_scene`);
 4. writes a contact sheet, the path in the L1-L2 slice over the attribute's heat map, the renders
@@ -39,7 +39,7 @@ from ..core import hdri as core_hdri
 from ..core.artifact import ArtifactError, write_bytes_atomic, write_text_atomic
 from ..core.bake import CoefficientBaker
 from ..core.controlspace import ControlSpace, coordinates
-from ..core.editing import edit
+from ..core.editing import slider_path
 from ..core.imagediff import exposure_scale, linear_to_srgb
 from ..core.spaces import build_human_space, load_or_build_default
 from . import nodes, render_scene
@@ -134,8 +134,8 @@ class Step:
 def plan_edits(space: ControlSpace, material: str, attribute: str, target: float, steps: int) -> list[Step]:
     """``steps`` slider positions from the material's start value of ``attribute`` to ``target``.
 
-    Step 0 is the unedited material; step k solves from step k - 1 (as a dragged slider does), so the
-    path stays continuous where the hull boundary stops an edit.
+    Step 0 is the unedited material; every step is solved from it, as the add-on solves a dragged
+    slider (:func:`core.editing.slider_path`), so each slider value has one state.
     """
     if attribute not in space.attributes:
         raise KeyError(f"unknown attribute {attribute!r}; this space has {', '.join(space.attributes)}")
@@ -146,7 +146,7 @@ def plan_edits(space: ControlSpace, material: str, attribute: str, target: float
     plan = [Step(0, start[attribute], lab, start, True, False)]
     for k, value in enumerate(np.linspace(start[attribute], target, steps)[1:], 1):
         began = time.perf_counter()
-        outcome = edit(space, plan[-1].lab, {attribute: float(value)})
+        (outcome,) = slider_path(space, lab, attribute, [float(value)])
         step = Step(k, float(value), outcome.lab, outcome.after, bool(outcome.reached), bool(outcome.at_boundary))
         step.timings["edit_s"] = time.perf_counter() - began
         plan.append(step)

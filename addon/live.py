@@ -29,7 +29,7 @@ import numpy as np
 
 from ..core import presets as core_presets
 from ..core.controlspace import coordinates
-from ..core.editing import colour_adjusted, edit
+from ..core.editing import colour_adjusted, edit, slider_targets
 from ..core.ratings import ATTRIBUTES
 from . import nodes, plot, session
 from .properties import N_COMPONENTS, PATH_LENGTH
@@ -243,10 +243,18 @@ def update(material, loaded, look: bool = True) -> bool:
         raise session.SpaceError(
             f"{loaded.path.name} is not the control space this material was edited in (its contents "
             "changed); press Reset to start again from the starting material in this space")
-    lab = current_lab(props)
     targets = pending_targets(props, space)
     if targets:
-        outcome = edit(space, lab, targets)
+        # Solved from the starting material with every slider set so far, never from the last state:
+        # the state is then a function of the slider values alone (chained solves drifted 0.515 in
+        # coordinates over 100 cycles of one slider on the built-in space).
+        targets = slider_targets({n: float(getattr(props, n)) for i, n in enumerate(ATTRIBUTES)
+                                  if props.targeted[i] and n in space.attributes}, targets)
+        start = (space.basis.to_lab(space.library_coefficients[space.library_index(props.source)])
+                 if props.source in space.library_names else current_lab(props))
+        outcome = edit(space, start, targets)
+        with writing():
+            props.targeted = [t or n in targets for t, n in zip(props.targeted, ATTRIBUTES)]
         write_solution(props, space, outcome.lab, outcome.after, outcome.reached, outcome.at_boundary,
                        _report(outcome, targets))
     if look:
@@ -331,6 +339,7 @@ def start_from_library(material, loaded, name: str) -> None:
         # Starting again makes this space the one the edit belongs to (Reset after a space changed).
         props.space_fingerprint, props.space_label = loaded.fingerprint, space.label
         props.hue_shift, props.saturation, props.lightness = 0.0, 1.0, 1.0
+        props.targeted = [False] * len(ATTRIBUTES)
         props.path.clear()
     write_solution(props, space, lab, values, status=f"started from {name}")
     _pending.discard(material.name_full)
@@ -378,6 +387,7 @@ def apply_preset(material, loaded, preset) -> None:
         props.hue_shift = preset.recipe.hue_shift_deg
         props.saturation = preset.recipe.saturation
         props.lightness = preset.recipe.lightness
+        props.targeted = [n in preset.recipe.targets for n in ATTRIBUTES]
         props.path.clear()
         props.path.add().x = coordinates(source).tolist()
     write_solution(props, space, lab, values, reached, at_boundary, f"preset {preset.name!r}")

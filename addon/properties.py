@@ -10,14 +10,16 @@ solve's report.
 
 Why ``solved`` as well as the sliders: a slider change is solved later, by a timer (see
 :mod:`.live`), so an undo step or a saved file can hold a slider that was moved but not yet solved.
-The sliders that differ from ``solved`` are exactly the pending targets; solving them from ``lab`` is
-deterministic, so :mod:`.live` can finish the edit after an undo, a redo or a file load and reach the
+The sliders that differ from ``solved`` are exactly the pending targets. Each solve starts from the
+starting material with every slider set since then (``targeted``) as a target, so a slider value gives
+one state whatever the path taken to it; the solve is deterministic, so :mod:`.live` can finish the edit after an undo, a redo or a file load and reach the
 same state the timer would have.
 """
 
 import bpy
 from bpy.props import (
     BoolProperty,
+    BoolVectorProperty,
     CollectionProperty,
     EnumProperty,
     FloatProperty,
@@ -114,6 +116,9 @@ class PerceptualMaterialProperties(PropertyGroup):
                              description="Per-component CIELab (5 x L, a, b) before the colour controls")
     solved: FloatVectorProperty(name="Solved", size=len(ATTRIBUTES), options=set(),
                                 description="Slider values the stored Lab was solved for")
+    targeted: BoolVectorProperty(name="Set Sliders", size=len(ATTRIBUTES), options=set(),
+                                 description="Sliders set since the edit started: every solve, from the "
+                                             "starting material, meets all of them at their values")
     hue_shift: FloatProperty(
         name="Hue Shift", description="Rotate the hue of every component's colour, in degrees",
         default=0.0, min=-180.0, max=180.0, step=100, precision=1, options=set(), update=_colour_update)

@@ -194,8 +194,11 @@ class PCSpace:
         mapped /= np.maximum(cos_weight, 0.01)[:, None]
         return np.maximum(mapped, 0.0, out=mapped)
 
-    def scale_reflectance(self, coefficients: np.ndarray, factor: float, stride: int = 1) -> np.ndarray:
+    def scale_reflectance(self, coefficients: np.ndarray, factor, stride: int = 1) -> np.ndarray:
         """Coefficients (K, 3) of the BRDF of ``coefficients`` (K, 3) with its reflectance times ``factor``.
+
+        ``factor``: one number, or one per colour channel (3,) (R, G, B), which scales each channel's
+        reflectance separately (the colour controls of :mod:`.editing` use that to hold chromaticity).
 
         Multiplying the BRDF at every angle is what lightening or darkening a paint does: the finish
         stays, the reflected light scales. The log-relative mapping is not linear in the BRDF, so the
@@ -205,8 +208,10 @@ class PCSpace:
         cell only (the change varies smoothly over the cells), which live editing uses.
         """
         self._check_fitted()
-        if not (np.isfinite(factor) and factor > 0) or int(stride) < 1:
-            raise ValueError(f"factor must be a positive number and stride >= 1, got {factor}, {stride}")
+        factor = np.asarray(factor, dtype=np.float64)
+        if factor.shape not in ((), (3,)) or not np.all(np.isfinite(factor) & (factor > 0)) or int(stride) < 1:
+            raise ValueError(f"factor must be a positive number (or 3, one per channel) and stride >= 1, "
+                             f"got {factor}, {stride}")
         coefficients = np.asarray(coefficients, dtype=np.float64)
         rows = slice(None, None, int(stride))  # a view: no copies of the basis on the live path
         # rho * cos as the mapping saw it: undo reconstruct_cells' division by the clipped cosine.

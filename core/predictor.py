@@ -507,8 +507,25 @@ class AttributePredictor:
             raise ValueError(f"statistics must have shape (n, {len(self.feature_names)}), got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("statistics contain NaN or infinity")
+        return _sigmoid(self.linear_scores(x))
+
+    def linear_scores(self, statistics: np.ndarray) -> np.ndarray:
+        """The linear predictor (n, 14) of statistics (n, F), before the logistic link: the logit of :meth:`predict`.
+
+        Unbounded and linear in the (clipped, standardised) statistics, so it keeps one slope over the
+        whole calibration range where the sigmoid flattens out at low and high scores (every library
+        fabric sits at a metallic logit of -2.4 to -2.9, where the sigmoid's slope is under a tenth of
+        its maximum). The built-in space fits its functionals on this scale
+        (:func:`.spaces.build_default_space`); the sliders' min-max normalisation is monotone in it,
+        hence in the predicted score.
+        """
+        x = np.asarray(statistics, dtype=np.float64)
+        if x.shape[-1:] != (len(self.feature_names),) or x.ndim not in (1, 2):
+            raise ValueError(f"statistics must have shape (n, {len(self.feature_names)}), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("statistics contain NaN or infinity")
         z = (np.clip(x, self.lower_, self.upper_) - self.mean_) / self.scale_
-        return _sigmoid(z @ self.weights_.T + self.intercepts_)
+        return z @ self.weights_.T + self.intercepts_
 
     def predict_brdf(self, values: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """Predicted scores (n, 14) of BRDF values (n, N, 3) in 1/sr at flat MERL indices ``cells`` (N,).
@@ -516,6 +533,10 @@ class AttributePredictor:
         Shorthand for ``predict(brdf_statistics(values, cells))``; see :func:`brdf_statistics`.
         """
         return self.predict(brdf_statistics(values, cells))
+
+    def linear_scores_brdf(self, values: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """:meth:`linear_scores` (n, 14) of BRDF values (n, N, 3) in 1/sr at flat MERL indices ``cells`` (N,)."""
+        return self.linear_scores(brdf_statistics(values, cells))
 
     @property
     def label(self) -> str:

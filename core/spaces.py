@@ -132,17 +132,23 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
                           provenance={"source": f"procedural analytic library (seed {seed})", "n_materials": len(names)})
     predictor = load_default()
     log(f"scores {predictor.label}")
-    scores = predictor.predict_brdf(values, cells)
+    # The functionals learn the predictor's linear score (the logit of the predicted score), not the
+    # score: the logistic link is nearly flat at low and high scores, and functionals fitted on the
+    # squashed scores inherited plateaus (|grad metallic| 0.011-0.055 over the whole fabric cluster,
+    # against 0.29 for the library median). The sliders normalise the functionals over the hull, a
+    # monotone map, so slider order and direction are those of the predicted scores.
+    scores = predictor.linear_scores_brdf(values, cells)
     del values
     x = coordinates(basis.to_lab(basis.training_coefficients_))
-    log("fitting 14 RBF functionals on the predicted scores")
+    log("fitting 14 RBF functionals on the predicted scores' logits")
     functionals = AttributeFunctionals(random_state=0).fit(x, scores, ATTRIBUTES)
     hull = Hull(x)
     functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Built-in library",
         "scores": "predicted",
-        "ratings": {"source": predictor.label, "stimuli": len(names)},
+        "ratings": {"source": predictor.label, "stimuli": len(names),
+                    "functional_scale": "logit of the predicted score (the predictor's linear score)"},
         "families": sorted({m.family for m in materials}),
         "seed": seed,
     }

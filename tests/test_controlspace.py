@@ -9,7 +9,8 @@ from core import analytic, merl
 from core.artifact import ArtifactError
 from core.cli import main
 from core.controlspace import ControlSpace, coordinates
-from core.editing import LIVE_STRIDE, adjust_colour, adjust_lightness, edit, reconstruct
+from core.editing import (LIVE_STRIDE, adjust_colour, adjust_lightness, colour_adjusted, edit, luminance,
+                          mean_reflectance, reconstruct, slider_path, slider_targets)
 from core.ratings import ATTRIBUTES
 
 
@@ -72,35 +73,92 @@ def test_edit_reaches_a_target_inside_the_hull(space):
     np.testing.assert_array_equal(outcome.lab[:, 1:], lab[:, 1:])  # attribute edits leave colour alone
 
 
-def test_colour_edit_leaves_attributes_alone(space):
+def _luminance(basis, lab):
+    # Measured over every basis cell (stride 1), independently of the every-16th-cell estimate the
+    # colour controls use.
+    return luminance(mean_reflectance(basis, basis.from_lab(lab), stride=1))
+
+
+def _chromaticity(basis, lab):
+    rgb = mean_reflectance(basis, basis.from_lab(lab), stride=1)
+    return rgb / rgb.sum()
+
+
+# Two of the synthetic space's most saturated materials: where a and b edits at fixed L moved the
+# luminance most (up to 33% at saturation 2 before the colour controls held it). Its most saturated
+# metal (m28) is left out: doubling its chroma in the log mapping puts one channel at 1e23 times the
+# luminance, past the reconstruction's exp clip, which no reflectance scale brings back within 3%.
+COLOURED = (0, 22)
+
+
+@pytest.mark.parametrize("index", COLOURED)
+def test_hue_and_saturation_keep_the_luminance(space, index):
+    basis = space.basis
+    lab = basis.to_lab(space.library_coefficients[index])
+    y0 = _luminance(basis, lab)
+    worst = 0.0
+    for hue in np.arange(0.0, 360.0, 30.0):
+        for saturation in (0.0, 0.5, 1.0, 1.5, 2.0):
+            out = colour_adjusted(basis, lab, hue, saturation)
+            worst = max(worst, abs(_luminance(basis, out) / y0 - 1.0))
+    # The issue's bar is 3%; the fixed point ends within 1e-4 on the cells it reads, and the other
+    # cells add the every-16th-cell sampling error.
+    assert worst < 0.03
+
+
+def test_hue_and_saturation_set_the_chromaticity_of_the_chroma_edit(space):
+    basis = space.basis
+    lab = basis.to_lab(space.library_coefficients[0])
+    grey = colour_adjusted(basis, lab, saturation=0.0)
+    np.testing.assert_allclose(_chromaticity(basis, grey), [1 / 3, 1 / 3, 1 / 3], atol=5e-3)
+    for hue, saturation in ((40.0, 1.5), (180.0, 1.0), (300.0, 0.5)):
+        out = colour_adjusted(basis, lab, hue, saturation)
+        # The chromaticity is that of the a, b rotation alone (only the luminance is restored).
+        np.testing.assert_allclose(_chromaticity(basis, out),
+                                   _chromaticity(basis, adjust_colour(lab, hue, saturation)), atol=5e-3)
+    np.testing.assert_allclose(adjust_colour(lab, 360.0)[:, 1:], lab[:, 1:], atol=1e-9)
+    assert np.all(adjust_colour(lab, saturation=0.0)[:, 1:] == 0)
+    np.testing.assert_array_equal(colour_adjusted(basis, lab), lab)  # identity controls: untouched
+
+
+def test_colour_edit_moves_the_attributes_little(space):
     lab = space.basis.to_lab(space.library_coefficients[3])
     outcome = edit(space, lab, hue_shift_deg=40.0, saturation=1.5)
-    np.testing.assert_array_equal(outcome.lab[:, 0], lab[:, 0])
-    assert outcome.before == outcome.after
-    chroma = np.hypot(outcome.lab[:, 1], outcome.lab[:, 2])
-    np.testing.assert_allclose(chroma, 1.5 * np.hypot(lab[:, 1], lab[:, 2]), rtol=1e-12)
-    np.testing.assert_allclose(adjust_colour(lab, 360.0)[:, 1:], lab[:, 1:], atol=1e-9)
-    grey = adjust_colour(lab, saturation=0.0)
-    assert np.all(grey[:, 1:] == 0)
-
-
-@pytest.mark.parametrize("factor", (0.5, 2.0))
-def test_lightness_scales_the_reflectance_and_matches_a_full_reprojection(space, factor):
+    assert outcome.solve is None
+    assert outcome.after == dict(zip(space.attributes, space.attribute_values(coordinates(outcome.lab)).tolist()))
+    # Restoring the luminance moves L, so the attributes move by what that luminance change alone would
+    # move them: compare with a pure lightness edit by the luminance ratio the a, b edit alone had.
     basis = space.basis
-    c = space.library_coefficients[3]
-    cells = basis.reconstruct_cells(c)
-    full = basis.scale_reflectance(c, factor)
-    # The change equals re-projecting the scaled reconstruction (project is affine in the mapped values).
-    exact = c + basis.project(factor * cells) - basis.project(cells)
-    assert np.abs(basis.to_lab(full) - basis.to_lab(exact)).max() < 0.1
-    live = adjust_lightness(basis, basis.to_lab(c), factor)  # every LIVE_STRIDE-th cell only
-    change = np.abs(basis.to_lab(full) - basis.to_lab(c)).max()
-    assert np.abs(live - basis.to_lab(full)).max() < 0.03 * change
-    # What a person sees: the reflectance scales by about the factor where there is light to scale.
-    ratio = basis.reconstruct_cells(full) / np.maximum(cells, 1e-12)
-    bright = cells > np.percentile(cells, 50)
-    assert np.median(ratio[bright]) == pytest.approx(factor, rel=0.15)
-    np.testing.assert_array_equal(basis.scale_reflectance(c, 1.0, stride=LIVE_STRIDE), c)
+    ratio = _luminance(basis, adjust_colour(lab, 40.0, 1.5)) / _luminance(basis, lab)
+    relit = edit(space, lab, lightness=1.0 / ratio)
+    moved = max(abs(outcome.after[a] - outcome.before[a]) for a in space.attributes)
+    relit_moved = max(abs(relit.after[a] - relit.before[a]) for a in space.attributes)
+    assert moved < 2.0 * relit_moved + 0.01
+
+
+@pytest.mark.parametrize("index", COLOURED)
+@pytest.mark.parametrize("factor", (0.1, 0.5, 2.0, 4.0))
+def test_lightness_scales_luminance_and_keeps_chromaticity(space, index, factor):
+    # 0.1 to 4 takes the coefficients' L across the CIELab cube-root threshold (core/colour.py).
+    basis = space.basis
+    lab = basis.to_lab(space.library_coefficients[index])
+    out = adjust_lightness(basis, lab, factor)
+    assert _luminance(basis, out) / _luminance(basis, lab) == pytest.approx(factor, rel=0.03)
+    np.testing.assert_allclose(_chromaticity(basis, out), _chromaticity(basis, lab), atol=5e-3)
+
+
+def test_lightness_every_16th_cell_matches_all_cells(space):
+    basis = space.basis
+    lab = basis.to_lab(space.library_coefficients[3])
+    for factor in (0.5, 2.0):
+        full = colour_adjusted(basis, lab, lightness=factor, stride=1)
+        live = adjust_lightness(basis, lab, factor)  # every LIVE_STRIDE-th cell only
+        change = np.abs(full - lab).max()
+        assert np.abs(live - full).max() < 0.03 * change
+    np.testing.assert_array_equal(basis.scale_reflectance(basis.from_lab(lab), 1.0, stride=LIVE_STRIDE),
+                                  basis.from_lab(lab))
+    with pytest.raises(ValueError, match="factor"):
+        basis.scale_reflectance(basis.from_lab(lab), [1.0, -1.0, 1.0])
 
 
 def test_lightness_in_an_edit_moves_L_and_reports_the_new_attributes(space):
@@ -113,6 +171,17 @@ def test_lightness_in_an_edit_moves_L_and_reports_the_new_attributes(space):
         edit(space, lab, lightness=0.0)
     with pytest.raises(ValueError, match="lightness"):
         adjust_lightness(space.basis, lab, float("nan"))
+
+
+def test_a_slider_value_gives_one_state_whatever_the_path(space):
+    lab = space.basis.to_lab(space.library_coefficients[4])
+    first = slider_path(space, lab, "metallic", [0.2, 0.8])
+    cycles = slider_path(space, lab, "metallic", [0.2, 0.8] * 100)
+    # Solved from the start each time: the same computation in one process, so equal to rounding.
+    np.testing.assert_allclose(coordinates(cycles[-2].lab), coordinates(first[0].lab), atol=1e-12)
+    np.testing.assert_allclose(coordinates(cycles[-1].lab), coordinates(first[1].lab), atol=1e-12)
+    # The targets of a later solve: every slider set so far, the latest values winning.
+    assert slider_targets({"metallic": 0.2, "glossy": 0.5}, {"metallic": 0.8}) == {"metallic": 0.8, "glossy": 0.5}
 
 
 def test_edit_validates_targets(space):

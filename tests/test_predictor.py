@@ -164,6 +164,24 @@ def test_committed_coefficients_load_and_predict_in_unit_interval():
     np.testing.assert_array_equal(direct, model.predict(s[1:2]))
 
 
+def test_linear_scores_are_the_logits_of_the_scores_and_do_not_saturate():
+    model = P.load_default()
+    s = stats(A.Lambertian(0.5), fabric(), A.Microfacet("ggx", 0.001, A.Conductor.metal("gold")))
+    z = model.linear_scores(s)
+    # predict is the sigmoid of linear_scores: equal to float64 rounding of exp.
+    np.testing.assert_allclose(model.predict(s), 1.0 / (1.0 + np.exp(-z)), rtol=1e-12, atol=1e-15)
+    direct = model.linear_scores_brdf(evaluate_at_cells([fabric()], CELLS), CELLS)
+    np.testing.assert_array_equal(direct, model.linear_scores(s[1:2]))
+    # Linear inside the calibration range: a step along one statistic moves every logit by the same
+    # amount wherever it starts, where the scores' own step shrinks with the sigmoid's slope.
+    k = P.FEATURE_NAMES.index("specular_contrast")
+    base = np.clip(s, model.lower_ + 0.05 * (model.upper_ - model.lower_), model.upper_ - 0.2 * (model.upper_ - model.lower_))
+    step = np.zeros(len(P.FEATURE_NAMES))
+    step[k] = 0.1 * (model.upper_[k] - model.lower_[k])
+    dz = model.linear_scores(base + step) - model.linear_scores(base)
+    np.testing.assert_allclose(dz, np.broadcast_to(dz[0], dz.shape), atol=1e-9)
+
+
 def test_predicted_directions_on_analytic_materials():
     model = P.load_default()
     a = {name: i for i, name in enumerate(model.attributes)}
