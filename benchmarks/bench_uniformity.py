@@ -1,7 +1,7 @@
 """Do attribute sliders move in even steps? Every library material and attribute, and the paper's Fig. 10.
 
     python benchmarks/bench_uniformity.py SPACE.npz [--steps 8] [--sample 24] [--resolution 32] [--chained]
-                                                     [--limit N] [--json OUT.json]
+                                                     [--limit N] [--every N] [--json OUT.json]
 
 1. Coordinate steps. For every material of the space's library and every attribute, the slider goes
    from the material's own value to 0.9 and, separately, to 0.1 in ``--steps`` equal slider steps,
@@ -67,12 +67,13 @@ def path_states(space: ControlSpace, index: int, attribute: str, end: float, n: 
     return v0, labs, bool(outcomes[-1].reached)
 
 
-def coordinate_steps(space: ControlSpace, n: int, chained: bool, limit: int | None, log) -> list[dict]:
-    """Part 1: every (material, attribute, end) path's step ratio."""
+def coordinate_steps(space: ControlSpace, n: int, chained: bool, limit: int | None, log, every: int = 1) -> list[dict]:
+    """Part 1: every (material, attribute, end) path's step ratio (every ``every``-th material, the first ``limit``)."""
     paths = []
-    names = space.library_names[: limit or None]
+    indices = list(range(0, len(space.library_names), max(1, int(every))))[: limit or None]
     began = time.perf_counter()
-    for i, name in enumerate(names):
+    for j, i in enumerate(indices):
+        name = space.library_names[i]
         for attribute in space.attributes:
             for end in ENDS:
                 v0, labs, reached = path_states(space, i, attribute, end, n, chained)
@@ -84,8 +85,8 @@ def coordinate_steps(space: ControlSpace, n: int, chained: bool, limit: int | No
                     ratio, steps = step_ratio(coordinates(labs))
                     entry.update(ratio=ratio, steps=steps.round(6).tolist())
                 paths.append(entry)
-        if (i + 1) % 25 == 0:
-            log(f"  {i + 1}/{len(names)} materials, {time.perf_counter() - began:.0f} s")
+        if (j + 1) % 25 == 0:
+            log(f"  {j + 1}/{len(indices)} materials, {time.perf_counter() - began:.0f} s")
     return paths
 
 
@@ -175,6 +176,7 @@ def main(argv=None) -> int:
     parser.add_argument("--resolution", type=int, default=32)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--limit", type=int, default=None, help="only the first N library materials")
+    parser.add_argument("--every", type=int, default=1, help="only every N-th library material (1: all)")
     parser.add_argument("--chained", action="store_true", help="solve each step from the previous state")
     parser.add_argument("--json", type=Path, default=None, help="write every figure to this file")
     args = parser.parse_args(argv)
@@ -197,7 +199,7 @@ def main(argv=None) -> int:
             f"steps {demo['steps']}, largest / median {demo['ratio']:.2f}, reached {demo['reached']}")
 
     log("\ncoordinate steps:")
-    paths = coordinate_steps(space, args.steps, args.chained, args.limit, log)
+    paths = coordinate_steps(space, args.steps, args.chained, args.limit, log, args.every)
     ratios = np.array([p["ratio"] for p in paths if not p.get("skipped")])
     skipped = sum(1 for p in paths if p.get("skipped"))
     reached = np.mean([p["reached"] for p in paths if not p.get("skipped")])

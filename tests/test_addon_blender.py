@@ -302,3 +302,78 @@ def test_enable_again(lifecycle):
     calls = lifecycle["steps"]["draw_again"]["material:APPEARANCE_PT_main"]
     assert "PM Test Material" in label_texts(calls)
     registered(lifecycle["steps"]["disabled_again"], False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Same slider value, same state (issue 13, item 4)
+
+DRIFT_SCRIPT = r'''
+import shutil
+import sys
+import traceback
+
+import bpy
+import numpy as np
+
+import blender_helpers as bh
+
+zip_path, space_path = sys.argv[1:3]
+result = {"errors": []}
+try:
+    module_name = bh.install_extension(zip_path, repo_module="pm_drift")
+    addon = sys.modules[module_name + ".addon"]
+    live, session = addon.live, addon.session
+    mat = bpy.data.materials.new("PM Drift")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    shutil.copyfile(space_path, session.builtin_space_path())  # the small space stands in for the built-in
+    obj = bpy.data.objects.new("PM Object", bpy.data.meshes.new("PM Mesh"))
+    obj.data.materials.append(mat)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.appearance.use_builtin_space()
+    session.wait(60)
+    bpy.ops.appearance.choose_source(source="m04")
+    p = mat.perceptual
+    labs = []
+    for cycle in range(100):
+        for value in (0.2, 0.8):
+            p.metallic = value
+            live.flush(with_plot=False)
+            labs.append(list(p.lab))
+    result["labs"] = labs
+    result["targeted"] = [bool(t) for t in p.targeted]
+    p.glossy = float(p.glossy) + 0.05  # a second slider: both are targets of the next solve
+    live.flush(with_plot=False)
+    p.metallic = 0.2
+    live.flush(with_plot=False)
+    result["after_second"] = list(p.lab)
+except Exception:
+    result["errors"].append(traceback.format_exc())
+bh.emit(result)
+'''
+
+
+@pytest.fixture(scope="module")
+def drift(extension_zip, synthetic_space, tmp_path_factory):
+    root = tmp_path_factory.mktemp("bpy_drift")
+    space = root / "space.npz"
+    synthetic_space.save(space)
+    result = blender_helpers.run_bpy_script(DRIFT_SCRIPT, root, str(extension_zip), str(space), timeout=300)
+    if result["errors"]:
+        pytest.fail("\n".join(result["errors"]) + result["_stderr"][-3000:], pytrace=False)
+    return result
+
+
+def test_slider_cycles_end_where_they_started(drift):
+    import numpy as np
+
+    labs = np.asarray(drift["labs"])
+    # 100 cycles of metallic 0.2 <-> 0.8, each flushed: every solve starts from the starting material,
+    # so every visit to a value stores the same Lab. The Lab is a float32 property: 1e-4 L units is a
+    # few float32 ulps at L ~ 100 (solving from the last state drifted by whole L units on the built-in).
+    np.testing.assert_allclose(labs[-2], labs[0], atol=1e-4)
+    np.testing.assert_allclose(labs[-1], labs[1], atol=1e-4)
+    assert drift["targeted"][2] and sum(drift["targeted"]) == 1  # only metallic was set
+    # With a second slider set, metallic 0.2 is a different state: the glossy target is kept.
+    assert np.abs(np.asarray(drift["after_second"]) - labs[0]).max() > 1e-3

@@ -68,3 +68,29 @@ def test_saved_default_space_loads(default_space, tmp_path):
     default_space.save(tmp_path / "d.npz")
     loaded = ControlSpace.load(tmp_path / "d.npz")
     np.testing.assert_array_equal(loaded.library_coefficients, default_space.library_coefficients)
+
+
+def test_a_slider_value_gives_one_state_after_100_cycles(default_space):
+    # The case: metallic 0.2 <-> 0.8, 100 times. Solved from the start material each time (as
+    # the add-on does), each state is the same computation in one process: equal to rounding (1e-12
+    # in L / 100 units; chained solves from the last state drifted 0.515 and kept growing).
+    from core.editing import slider_path
+
+    lab = default_space.basis.to_lab(default_space.library_coefficients[default_space.library_index("red-fabric")])
+    first = slider_path(default_space, lab, "metallic", [0.2, 0.8])
+    cycles = slider_path(default_space, lab, "metallic", [0.2, 0.8] * 100)
+    for a, b in ((cycles[-2], first[0]), (cycles[-1], first[1])):
+        np.testing.assert_allclose(coordinates(a.lab), coordinates(b.lab), atol=1e-12)
+    assert abs(cycles[-1].after["metallic"] - 0.8) < 2e-3 and abs(cycles[-2].after["metallic"] - 0.2) < 2e-3
+
+
+def test_metallic_is_not_flat_over_the_fabrics(default_space):
+    # The logistic link put every library fabric at a metallic logit of -2.4 to -2.9, where it is nearly
+    # flat; functionals fitted on those scores had |grad| 0.011-0.055 there, the lowest 4% of the library
+    # median (0.29). Fitted on the logits, every fabric keeps well over 15% of the median.
+    x = coordinates(default_space.basis.to_lab(default_space.library_coefficients))
+    k = default_space.attributes.index("metallic")
+    g = np.linalg.norm(default_space.functionals.gradient_normalised(x)[:, k], axis=-1)
+    fabrics = [i for i, n in enumerate(default_space.library_names) if "fabric" in n]
+    assert len(fabrics) >= 10 and g[fabrics].min() > 0.15 * np.median(g)
+    assert "logit" in default_space.provenance["ratings"]["functional_scale"]
