@@ -60,7 +60,8 @@ def path_states(space: ControlSpace, index: int, attribute: str, end: float, n: 
     """(start value, Lab states (n + 1, K, 3) including the start, reached at the end) of one slider path."""
     lab = space.basis.to_lab(space.library_coefficients[index])
     k = space.attributes.index(attribute)
-    v0 = float(space.attribute_values(coordinates(lab))[k])
+    # A library material outside the hull can read slightly outside [0, 1]; the add-on's slider clips it.
+    v0 = float(np.clip(space.attribute_values(coordinates(lab))[k], 0.0, 1.0))
     values = np.linspace(v0, end, n + 1)[1:]
     outcomes = slider_path(space, lab, attribute, values, chained=chained)
     labs = np.stack([lab] + [o.lab for o in outcomes])
@@ -208,6 +209,10 @@ def main(argv=None) -> int:
         f"{100 * reached:.1f}%")
     log(f"  largest / median step: median {q[0]:.2f}, p90 {q[1]:.2f}, p99 {q[2]:.2f}, max {ratios.max():.2f}")
     log(f"  paths with largest / median <= 2: {100 * np.mean(ratios <= 2):.1f}% (goal >= 90%)")
+    hit = np.array([p["reached"] for p in paths if not p.get("skipped")])
+    if hit.any():
+        log(f"  of the paths that reach their end value: {100 * np.mean(ratios[hit] <= 2):.1f}% "
+            f"({hit.sum()} paths; the others stall at the hull, where steps shrink to nothing)")
     per_attribute = {}
     for a in space.attributes:
         r = np.array([p["ratio"] for p in paths if p["attribute"] == a and not p.get("skipped")])
