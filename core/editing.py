@@ -71,9 +71,18 @@ def adjust_colour(lab: np.ndarray, hue_shift_deg: float = 0.0, saturation: float
 # (tests/test_controlspace.py bounds it on a small synthetic basis).
 LIVE_STRIDE = 16
 # Fixed-point rounds of the per-channel scale, and the factor change that ends them: one round leaves
-# the channel means within about 1% (the projection is nearly linear in log factor), three within 1e-4.
+# the channel means within about 1% (the projection is nearly linear in log factor), two within 0.1%.
 _COLOUR_ROUNDS = 6
-_COLOUR_TOL = 1e-4
+_COLOUR_TOL = 2e-3  # 0.2%: well inside the 3% the colour controls promise, and one or two rounds
+# The direction average reads every 4th of the cells the projection reads, but never fewer than about
+# 16,000 cells: a mean of that many cells of a smooth function was within 0.1% of the all-cell mean
+# on the built-in space, at a quarter the cost. Small bases (tests) are averaged over every cell.
+_MEAN_STRIDE = 4
+_MEAN_CELLS = 16000
+
+
+def _mean_stride(basis, stride: int) -> int:
+    return max(1, min(int(stride) * _MEAN_STRIDE, len(basis.cells_) // _MEAN_CELLS))
 
 
 def _check_lightness(lightness: float) -> None:
@@ -123,7 +132,7 @@ def _match_reflectance(basis, coefficients: np.ndarray, target: np.ndarray, stri
     c = np.asarray(coefficients, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     for _ in range(_COLOUR_ROUNDS):
-        current = mean_reflectance(basis, c, stride)
+        current = mean_reflectance(basis, c, _mean_stride(basis, stride))
         # A channel with no reflectance left (an extreme chroma edit can empty one) cannot be scaled:
         # it keeps factor 1 and the others carry the luminance. Factors are capped per round so one
         # round never jumps by more than 1e6x.
@@ -159,9 +168,9 @@ def colour_adjusted(basis, lab: np.ndarray, hue_shift_deg: float = 0.0, saturati
     if hue_shift_deg == 0.0 and saturation == 1.0 and lightness == 1.0:
         return lab
     coloured = adjust_colour(lab, hue_shift_deg, saturation)
-    before = mean_reflectance(basis, basis.from_lab(lab), stride)
+    before = mean_reflectance(basis, basis.from_lab(lab), _mean_stride(basis, stride))
     start = basis.from_lab(coloured)
-    chroma = mean_reflectance(basis, start, stride)
+    chroma = mean_reflectance(basis, start, _mean_stride(basis, stride))
     y_chroma = luminance(chroma)
     if y_chroma <= 0:
         return coloured
