@@ -21,6 +21,7 @@ Tests and scripts (no event loop, so no timers) call :func:`flush` themselves.
 
 from __future__ import annotations
 
+import json
 import math
 from contextlib import contextmanager
 
@@ -29,7 +30,7 @@ import numpy as np
 
 from ..core import presets as core_presets
 from ..core.controlspace import coordinates
-from ..core.editing import colour_adjusted, edit
+from ..core.editing import colour_adjusted, edit, slider_targets
 from ..core.ratings import ATTRIBUTES
 from . import guard, nodes, plot, session
 from .properties import N_COMPONENTS, N_LAB, PATH_LENGTH
@@ -295,10 +296,16 @@ def update(material, loaded, look: bool = True) -> bool:
             "changed); press Reset to start again from the starting material in this space")
     if not props.source:  # bound to a space, but no start chosen yet: nothing to edit from
         return False
-    lab = current_lab(props)
     targets = pending_targets(props, space)
     if targets:
-        outcome = edit(space, lab, targets)
+        # Solved from the starting material with every slider set so far, never from the last state:
+        # the state is then a function of the slider values alone (chained solves drifted 0.515 in
+        # coordinates over 100 cycles of one slider on the built-in space).
+        targets = slider_targets({n: float(getattr(props, n)) for i, n in enumerate(ATTRIBUTES)
+                                  if props.targeted[i] and n in space.attributes}, targets)
+        outcome = edit(space, start_lab(material, loaded), targets)
+        with writing():
+            props.targeted = [t or n in targets for t, n in zip(props.targeted, ATTRIBUTES)]
         write_solution(props, space, outcome.lab, outcome.after, outcome.reached, outcome.at_boundary,
                        _report(outcome, targets))
     if look:
@@ -379,6 +386,40 @@ def start_from_library(material, loaded, name: str) -> None:
     start_at(material, loaded, lab, name, f"started from {name}")
 
 
+#: Custom property holding the last start made from the material's own shader or a file (JSON): its
+#: source name, status line, Lab and the fingerprint of the space it was made in.
+START_PROPERTY = "perceptual_start"
+
+
+def recorded_start(material, loaded) -> dict | None:
+    """The start recorded for the material's current source in ``loaded``'s space, or None."""
+    raw = material.get(START_PROPERTY)
+    try:
+        record = json.loads(raw) if isinstance(raw, str) else None
+    except ValueError:
+        return None
+    if not isinstance(record, dict) or record.get("source") != material.perceptual.source or \
+            record.get("space_fingerprint") != loaded.fingerprint:
+        return None
+    return record
+
+
+def start_lab(material, loaded) -> np.ndarray:
+    """Per-component Lab (5, 3) of the edit's start: the library material, or the recorded own or file start.
+
+    Every slider solve starts here, so a slider value gives one state whatever path led to it. Falls
+    back to the current state only for an edit whose start is known neither way (a preset's source
+    missing from the library, say).
+    """
+    space, props = loaded.space, material.perceptual
+    if props.source in space.library_names:
+        return space.basis.to_lab(space.library_coefficients[space.library_index(props.source)])
+    record = recorded_start(material, loaded)
+    if record is not None:
+        return np.asarray(record["lab"], dtype=np.float64)
+    return current_lab(props)
+
+
 def start_at(material, loaded, lab: np.ndarray, source: str, status: str) -> None:
     """Restart the edit at per-component Lab ``lab`` (5, 3), named ``source``: its attributes, no colour change."""
     space = loaded.space
@@ -389,6 +430,7 @@ def start_at(material, loaded, lab: np.ndarray, source: str, status: str) -> Non
         # Starting again makes this space the one the edit belongs to (Reset after a space changed).
         props.space_fingerprint, props.space_label = loaded.fingerprint, space.label
         props.hue_shift, props.saturation, props.lightness = 0.0, 1.0, 1.0
+        props.targeted = [False] * len(ATTRIBUTES)
         props.path.clear()
     write_solution(props, space, lab, values, status=status)
     _pending.discard(material.name_full)
@@ -444,6 +486,7 @@ def apply_preset(material, loaded, preset) -> None:
         props.hue_shift = math.radians(preset.recipe.hue_shift_deg)
         props.saturation = preset.recipe.saturation
         props.lightness = preset.recipe.lightness
+        props.targeted = [n in preset.recipe.targets for n in ATTRIBUTES]
         props.path.clear()
         props.path.add().x = coordinates(source).tolist()
     write_solution(props, space, lab, values, reached, at_boundary, f"preset {preset.name!r}")

@@ -34,7 +34,7 @@ from . import live, nodes, session, thumbnail
 from .properties import active_material
 
 #: Custom property of the material: JSON of the last start made from the material or a file.
-START_PROPERTY = "perceptual_start"
+START_PROPERTY = live.START_PROPERTY
 _PRINCIPLED = "ShaderNodeBsdfPrincipled"
 #: (field of core.principled_start.PrincipledInputs, socket names tried in order, is a colour).
 _SOCKETS = (
@@ -209,10 +209,8 @@ def _remember(material, record: dict) -> None:
 
 def restart(material, loaded) -> bool:
     """Reset to the last start made from the material or a file (if that is the current source); True if done."""
-    raw = material.get(START_PROPERTY)
-    record = json.loads(raw) if raw else None
-    if not record or record.get("source") != material.perceptual.source or \
-            record.get("space_fingerprint") != loaded.fingerprint:
+    record = live.recorded_start(material, loaded)
+    if record is None:
         return False
     live.start_at(material, loaded, np.asarray(record["lab"], dtype=np.float64), record["source"], record["status"])
     return True
