@@ -215,8 +215,7 @@ def test_zip_manifest(extension_zip):
     assert manifest["license"] == ["SPDX:GPL-3.0-or-later"]
     assert set(manifest["permissions"]) == {"files", "network"}
     # The development zip (no bundled wheels) carries a suffix so it is never mistaken for a release.
-    assert extension_zip.name in {"{:s}-{:s}{:s}.zip".format(manifest["id"], manifest["version"], suffix)
-                                  for suffix in ("", "-no-wheels")}
+    assert extension_zip.name == "{:s}-{:s}-dev-no-wheels.zip".format(manifest["id"], manifest["version"])
 
 
 # ---------------------------------------------------------------------------------------------
