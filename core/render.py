@@ -49,9 +49,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import hdri
-from .grid import lookup
+from .grid import N_PHI_D, N_THETA_D, N_THETA_H, flat_index, phi_d_index, theta_d_index, theta_h_index
 
-__all__ = ["Camera", "Render", "merl_brdf", "render", "render_mirror", "shade", "trace"]
+__all__ = ["Camera", "MerlBRDF", "Render", "merl_brdf", "render", "render_mirror", "shade", "trace"]
 
 SHAPES = ("sphere", "plane")
 
@@ -183,9 +183,48 @@ def _evaluator(brdf):
     raise TypeError(f"brdf must be callable f(wi, wo) -> (N, 3) or have evaluate(wi, wo), got {brdf!r}")
 
 
-def merl_brdf(table: np.ndarray):
+class MerlBRDF:
+    """A MERL table (90, 90, 180, C) as a BRDF callable ``f(wi, wo) -> (N, C)`` (1/sr), nearest cell.
+
+    The same cells as :func:`.grid.lookup`, with the Rusinkiewicz angles computed from dot products
+    (theta_h from h_z, theta_d from wi.h, phi_d from wi's coordinates in the half vector's frame)
+    instead of two rotations by trigonometric angles: about twice as fast, and equal to it except
+    where a direction lies within float64 rounding of a cell edge.
+    """
+
+    def __init__(self, table: np.ndarray):
+        table = np.asarray(table)
+        if table.shape[:3] != (N_THETA_H, N_THETA_D, N_PHI_D):
+            raise ValueError(f"a MERL table must have shape (90, 90, 180, C), got {table.shape}")
+        self.table = table
+        self._flat = table.reshape(N_THETA_H * N_THETA_D * N_PHI_D, -1)
+
+    def __call__(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        wi = np.asarray(wi, dtype=np.float64)
+        wo = np.asarray(wo, dtype=np.float64)
+        h = wi + wo
+        rho2 = h[:, 0] * h[:, 0] + h[:, 1] * h[:, 1]
+        norm = np.sqrt(rho2 + h[:, 2] * h[:, 2])
+        norm = np.where(norm > 0.0, norm, 1.0)
+        rho = np.sqrt(rho2)
+        cos_h, sin_h = h[:, 2] / norm, rho / norm
+        # Azimuth of h (phi_h = 0 when h is on the normal, as arctan2(0, 0) = 0).
+        safe = rho > 0.0
+        ux = np.where(safe, h[:, 0] / np.where(safe, rho, 1.0), 1.0)
+        uy = np.where(safe, h[:, 1] / np.where(safe, rho, 1.0), 0.0)
+        x = wi[:, 0] * ux + wi[:, 1] * uy  # wi rotated by -phi_h about z
+        y = wi[:, 1] * ux - wi[:, 0] * uy
+        dx = x * cos_h - wi[:, 2] * sin_h  # ... then by -theta_h about y
+        dz = x * sin_h + wi[:, 2] * cos_h
+        theta_h = np.arccos(np.clip(cos_h, -1.0, 1.0))
+        theta_d = np.arccos(np.clip(dz, -1.0, 1.0))
+        phi_d = np.arctan2(y, dx)
+        return self._flat[flat_index(theta_h_index(theta_h), theta_d_index(theta_d), phi_d_index(phi_d))]
+
+
+def merl_brdf(table: np.ndarray) -> MerlBRDF:
     """A BRDF callable ``f(wi, wo) -> (N, 3)`` (1/sr) from a MERL table (90, 90, 180, 3), nearest cell."""
-    return lambda wi, wo: lookup(table, wi, wo)
+    return MerlBRDF(table)
 
 
 def shade(

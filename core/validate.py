@@ -65,7 +65,10 @@ import numpy as np
 
 from . import hdri, imagediff
 from . import render as render_mod
-from .bake import Bake, BakeBasis, bake_error, fit, fit_principled, principled_brdf
+from .analytic import _EPS_COS
+from .artifact import atomic_path, write_text_atomic
+from .bake import _TINY, Bake, BakeBasis, bake_error, fit, fit_principled, principled_brdf
+from .errors import CoreError, UsageError
 
 __all__ = [
     "DEFAULT_HDRIS",
@@ -170,6 +173,256 @@ class _Pyramid:
         return self.levels[self.env_height][rows // f, cols // f]
 
 
+def _check_levels(finest_height: int, base_height: int) -> None:
+    ratio = int(finest_height) // int(base_height)
+    if finest_height < base_height or ratio * base_height != finest_height or ratio & (ratio - 1):
+        raise ValueError(f"finest_height must be a power-of-two multiple of base_height, got {finest_height}")
+
+
+class _Level:
+    """Per-row and per-column tables of one level (``height`` rows) of the equirectangular grid.
+
+    Directions are ``(sin theta_r cos phi_c, sin theta_r sin phi_c, cos theta_r)`` at pixel centres (as
+    :func:`_directions`), so a child's direction is two table gathers instead of four trigonometric calls.
+    """
+
+    def __init__(self, height: int):
+        rows = np.arange(height)
+        theta = (rows + 0.5) * (np.pi / height)
+        phi = np.pi * (1.0 - (np.arange(2 * height) + 0.5) / height)
+        self.sin_t, self.cos_t = np.sin(theta), np.cos(theta)
+        self.cos_p, self.sin_p = np.cos(phi), np.sin(phi)
+        self.omega = _row_solid_angles(rows, height)
+
+    def directions(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """World unit directions (N, 3) of pixel centres (rows, cols)."""
+        st = self.sin_t[rows]
+        return np.stack([st * self.cos_p[cols], st * self.sin_p[cols], self.cos_t[rows]], axis=1)
+
+
+def _segment_sum(p: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
+    """Sums (size, ...) of the rows of ``values`` per point index ``p`` (sorted, non-decreasing)."""
+    out = np.zeros((size,) + values.shape[1:])
+    if p.size == 0:
+        return out
+    counts = np.bincount(p, minlength=size)
+    has = counts > 0
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[has]
+    out[has] = np.add.reduceat(values, starts, axis=0)
+    return out
+
+
+class _GenericKernel:
+    """Accumulates ``sum f(wi, wo) L cos_i dOmega`` for any BRDF callable ``f(wi, wo) -> (K, 3)``."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def start(self, wo_local: np.ndarray) -> None:
+        self.wo = wo_local
+        self.acc = np.zeros((len(wo_local), 3))
+
+    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: np.ndarray) -> None:
+        value = np.asarray(self.f(wi_local, self.wo[p]), dtype=np.float64)
+        self.acc += _segment_sum(p, value * light_cos, len(self.wo))
+
+    def finish(self) -> np.ndarray:
+        return self.acc
+
+
+class _BakeKernel:
+    """The same sum for a :class:`.bake.Bake`, using that its weights depend on the view only.
+
+    :meth:`.bake.Bake.evaluate` is ``sum_j basis_j(wi, wo) W_j(cos_o)`` (basis: 1/pi and the GGX lobes of
+    :func:`.bake.ggx_lobes`): per point the weights and Smith's Lambda of the view are computed once,
+    the lobes of all pairs in one broadcast over the lobes, and ``sum_pairs basis_j L cos_i dOmega`` is
+    accumulated per point and lobe before the weights are applied. Equal to the generic kernel on
+    ``bake.evaluate`` to float64 rounding (tests/test_validate.py).
+    """
+
+    def __init__(self, bake: Bake):
+        self.bake = bake
+        # Lobes whose weights are 0 in every bin and channel add exactly 0 (the fit leaves several so).
+        self.lobes = np.flatnonzero(np.asarray(bake.weights).max(axis=(0, 2)) > 0.0)  # columns, 0 = diffuse
+        self.glossy = self.lobes[self.lobes > 0]
+        self.a2 = np.asarray(bake.roughness, dtype=np.float64)[self.glossy - 1] ** 4  # alpha^2, alpha = r^2
+
+    @staticmethod
+    def _tan2(c: np.ndarray) -> np.ndarray:
+        mu = np.clip(c, _EPS_COS, 1.0)
+        return (1.0 - mu) * (1.0 + mu) / (mu * mu)
+
+    def _lambda(self, c: np.ndarray) -> np.ndarray:
+        """GGX Smith Lambda (len(c), n) of each lobe, as :func:`.analytic.smith_lambda`; inf at or below the horizon."""
+        x = self.a2 * self._tan2(c)[:, None]
+        lam = 0.5 * x / (1.0 + np.sqrt(1.0 + x))
+        return np.where((c > 0.0)[:, None], lam, np.inf)
+
+    def start(self, wo_local: np.ndarray) -> None:
+        self.wo = wo_local
+        cos_o = wo_local[:, 2]
+        self.cos_o = cos_o
+        self.lam_o = self._lambda(cos_o)
+        self.weights = self.bake.weights_at(cos_o)[:, self.lobes]  # (P, lobes, 3)
+        self.acc = np.zeros(self.weights.shape)
+
+    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: np.ndarray) -> None:
+        wo = self.wo[p]
+        cos_i, cos_o = wi_local[:, 2], wo[:, 2]
+        h = wi_local + wo
+        cos_h = h[:, 2] / np.maximum(np.sqrt(np.einsum("ki,ki->k", h, h)), _TINY)
+        valid = (cos_i > 0.0) & (cos_o > 0.0)
+        basis = np.empty((len(p), len(self.lobes)))
+        col = 0
+        if self.lobes[0] == 0:
+            basis[:, 0] = np.where(valid, 1.0 / np.pi, 0.0)
+            col = 1
+        if self.a2.size:
+            # GGX D as analytic.microfacet_d, all lobes at once: a2 / (pi (sin^2 + cos^2 a2)^2); in place,
+            # because these (pairs x lobes) arrays are most of a reference's cost.
+            mu = np.clip(cos_h, _EPS_COS, 1.0)
+            d = (mu * mu)[:, None] * self.a2
+            d += ((1.0 - mu) * (1.0 + mu))[:, None]
+            np.multiply(d, d, out=d)
+            np.divide(self.a2 / np.pi, d, out=d)
+            g = self._lambda(cos_i)
+            g += self.lam_o[p]
+            g += 1.0
+            np.divide(d, g, out=d)
+            scale = np.where(valid & (cos_h > 0.0), 1.0 / (4.0 * np.maximum(cos_i * cos_o, _TINY)), 0.0)
+            np.multiply(d, scale[:, None], out=basis[:, col:])
+        self.acc += _segment_sum(p, basis[:, :, None] * light_cos[:, None, :], len(self.wo))
+
+    def finish(self) -> np.ndarray:
+        return np.einsum("pjc,pjc->pc", self.acc, self.weights)
+
+
+def _kernel(brdf):
+    """The accumulator for ``brdf``: the lobe-separable one for a bake (or its ``evaluate``), else generic."""
+    bake = brdf if isinstance(brdf, Bake) else getattr(brdf, "__self__", None)
+    if isinstance(bake, Bake) and (brdf is bake or getattr(brdf, "__func__", None) is Bake.evaluate):
+        return _BakeKernel(bake)
+    f = brdf.evaluate if hasattr(brdf, "evaluate") else brdf
+    if not callable(f):
+        raise TypeError(f"brdf must be callable f(wi, wo) -> (N, 3) or have evaluate(wi, wo), got {brdf!r}")
+    return _GenericKernel(f)
+
+
+def _dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products (N,) of two (N, 3) arrays."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _outer_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """All dot products (P, M) of rows of ``a`` (P, 3) with rows of ``b`` (M, 3), without BLAS.
+
+    Elementwise, not a GEMM: OpenBLAS would spread this (P x 3) @ (3 x M) product over its threads,
+    whose spinning costs more than the product on busy shared cores (see core/bake.py), and here the
+    references already run one per core.
+    """
+    return a[:, 0:1] * b[:, 0] + a[:, 1:2] * b[:, 1] + a[:, 2:3] * b[:, 2]
+
+
+def render_references(
+    brdfs,
+    env: np.ndarray,
+    camera: render_mod.Camera | None = None,
+    *,
+    finest_height: int = 512,
+    base_height: int = BASE_HEIGHT,
+    cone: float = CONE,
+    chunk_points: int = 128,
+) -> list[render_mod.Render]:
+    """:func:`render_reference` of several BRDFs on one set of quadrature nodes; a list of Renders.
+
+    The nodes (the adaptive subdivision around each point's mirror direction) depend on the geometry
+    and the levels only, not on the BRDF, so they are built once and every BRDF is summed on them:
+    each result equals that BRDF's own :func:`render_reference`.
+    """
+    env = np.asarray(env, dtype=np.float64)
+    if env.ndim != 3 or env.shape[2] != 3 or env.shape[1] != 2 * env.shape[0]:
+        raise ValueError(f"env must be an equirectangular (H, 2H, 3) image, got shape {env.shape}")
+    _check_levels(finest_height, base_height)
+    kernels = [_kernel(b) for b in brdfs]
+    camera = render_mod.Camera() if camera is None else camera
+    mask, normals, directions = render_mod.trace(camera)
+    background = hdri.sample_bilinear(env, directions)
+    pyramid = _Pyramid(env, base_height)
+    n_all = normals[mask]
+    wo_all = -directions[mask]
+    outs = [np.zeros((len(n_all), 3)) for _ in kernels]
+
+    h0 = int(base_height)
+    levels = {}
+    height = h0
+    while height <= finest_height:
+        levels[height] = _Level(height)
+        height *= 2
+    rows0, cols0 = np.divmod(np.arange(h0 * 2 * h0), 2 * h0)
+    dirs0 = levels[h0].directions(rows0, cols0)
+    light0 = pyramid.radiance(rows0, cols0, h0) * levels[h0].omega[rows0][:, None]
+    cos_cone0 = math.cos(min(cone * np.pi / h0, np.pi))
+
+    for start in range(0, len(n_all), chunk_points):  # a loop over chunks of points, vectorised inside
+        n = n_all[start : start + chunk_points]
+        wo = wo_all[start : start + chunk_points]
+        size = len(n)
+        t, b = _frames(n)
+        wo_local = np.stack([_dot_rows(t, wo), _dot_rows(b, wo), _dot_rows(n, wo)], axis=1)
+        # The mirror direction of the view in the world frame: 2 (wo.n) n - wo.
+        mirror = 2.0 * wo_local[:, 2:3] * n - wo
+        for k in kernels:
+            k.start(wo_local)
+
+        def add_leaves(p, dirs, light):
+            """Add the pairs (points p, world directions dirs) above the horizon to every kernel."""
+            wi_local = np.stack([_dot_rows(t[p], dirs), _dot_rows(b[p], dirs), _dot_rows(n[p], dirs)], axis=1)
+            up = wi_local[:, 2] > 0.0
+            if not up.all():
+                p, wi_local, light = p[up], wi_local[up], light[up]
+            if p.size:
+                light_cos = light * wi_local[:, 2:3]
+                for k in kernels:
+                    k.add(p, wi_local, light_cos)
+
+        # Base level: the cosines to the normal and to the mirror of every (point, pixel) pair.
+        up0 = _outer_dots(n, dirs0) > 0.0
+        near = _outer_dots(mirror, dirs0) > cos_cone0
+        if finest_height == h0:
+            near[:] = False
+        leaf_p, leaf_e = np.nonzero(~near & up0)  # row-major: sorted by point
+        add_leaves(leaf_p, dirs0[leaf_e], light0[leaf_e])
+        p, e = np.nonzero(near)
+        rows, cols = rows0[e], cols0[e]
+        height = h0
+        while p.size and height < finest_height:
+            height *= 2
+            level = levels[height]
+            # The 2 x 2 children of every subdivided pixel (p stays sorted).
+            p = np.repeat(p, 4)
+            rows = 2 * np.repeat(rows, 4) + np.tile([0, 0, 1, 1], len(rows))
+            cols = 2 * np.repeat(cols, 4) + np.tile([0, 1, 0, 1], len(cols))
+            dirs = level.directions(rows, cols)
+            if height < finest_height:
+                near = _dot_rows(mirror[p], dirs) > math.cos(cone * np.pi / height)
+                leaf = ~near
+            else:
+                near, leaf = None, slice(None)
+            light = pyramid.radiance(rows[leaf], cols[leaf], height) * level.omega[rows[leaf]][:, None]
+            add_leaves(p[leaf], dirs[leaf], light)
+            if near is None:
+                break
+            p, rows, cols = p[near], rows[near], cols[near]
+        for k, out in zip(kernels, outs):
+            out[start : start + size] = k.finish()
+    renders = []
+    for out in outs:
+        image = background.copy()
+        image[mask] = out
+        renders.append(render_mod.Render(image.astype(np.float32), mask, normals))
+    return renders
+
+
 def render_reference(
     brdf,
     env: np.ndarray,
@@ -178,7 +431,7 @@ def render_reference(
     finest_height: int = 512,
     base_height: int = BASE_HEIGHT,
     cone: float = CONE,
-    chunk_points: int = 256,
+    chunk_points: int = 128,
 ) -> render_mod.Render:
     """Render the sphere of :mod:`.render` with ``brdf`` under ``env`` by adaptive quadrature.
 
@@ -190,76 +443,8 @@ def render_reference(
     height the radiance is constant within its pixels). ``brdf``: ``f(wi, wo) -> (N, 3)`` in 1/sr in the
     local frame, or an object with ``evaluate``. Returns a :class:`.render.Render` (float32 image).
     """
-    env = np.asarray(env, dtype=np.float64)
-    if env.ndim != 3 or env.shape[2] != 3 or env.shape[1] != 2 * env.shape[0]:
-        raise ValueError(f"env must be an equirectangular (H, 2H, 3) image, got shape {env.shape}")
-    ratio = int(finest_height) // int(base_height)
-    if finest_height < base_height or ratio * base_height != finest_height or ratio & (ratio - 1):
-        raise ValueError(f"finest_height must be a power-of-two multiple of base_height, got {finest_height}")
-    f = brdf.evaluate if hasattr(brdf, "evaluate") else brdf
-    camera = render_mod.Camera() if camera is None else camera
-    mask, normals, directions = render_mod.trace(camera)
-    image = hdri.sample_bilinear(env, directions)
-    pyramid = _Pyramid(env, base_height)
-    n_all = normals[mask]
-    wo_all = -directions[mask]
-    out = np.zeros((len(n_all), 3))
-
-    # The base level, shared by all points.
-    h0 = int(base_height)
-    rows0, cols0 = np.divmod(np.arange(h0 * 2 * h0), 2 * h0)
-    dirs0 = _directions(rows0, cols0, h0)
-    light0 = pyramid.radiance(rows0, cols0, h0) * _row_solid_angles(rows0, h0)[:, None]
-
-    for start in range(0, len(n_all), chunk_points):  # a loop over chunks of points, vectorised inside
-        n = n_all[start : start + chunk_points]
-        wo = wo_all[start : start + chunk_points]
-        size = len(n)
-        t, b = _frames(n)
-        frame = np.stack([t, b, n], axis=1)  # (P, 3, 3): rows are the local axes in world coordinates
-        wo_local = np.einsum("pij,pj->pi", frame, wo)
-        # The mirror direction of the view, in the local frame: (-x, -y, z) of wo.
-        mirror_local = wo_local * np.array([-1.0, -1.0, 1.0])
-        acc = np.zeros((size, 3))
-
-        def add_leaves(p, wi_local, light):
-            up = wi_local[:, 2] > 0.0
-            if not up.any():
-                return
-            p, wi_local, light = p[up], wi_local[up], light[up]
-            value = np.asarray(f(wi_local, wo_local[p]), dtype=np.float64)
-            contrib = value * (light * wi_local[:, 2:3])
-            for c in range(3):
-                acc[:, c] += np.bincount(p, contrib[:, c], minlength=size)
-
-        # Base level: the local coordinates of every (point, pixel) pair as three BLAS products.
-        local0 = np.stack([t @ dirs0.T, b @ dirs0.T, n @ dirs0.T], axis=-1)  # (P, M0, 3)
-        near = np.einsum("pmk,pk->pm", local0, mirror_local) > math.cos(min(cone * np.pi / h0, np.pi))
-        if finest_height == h0:
-            near[:] = False
-        leaf_p, leaf_e = np.nonzero(~near & (local0[:, :, 2] > 0.0))
-        add_leaves(leaf_p, local0[leaf_p, leaf_e], light0[leaf_e])
-        p, e = np.nonzero(near)
-        rows, cols = rows0[e], cols0[e]
-        height = h0
-        while p.size and height < finest_height:
-            height *= 2
-            # The 2 x 2 children of every subdivided pixel.
-            p = np.repeat(p, 4)
-            rows = 2 * np.repeat(rows, 4) + np.tile([0, 0, 1, 1], len(rows))
-            cols = 2 * np.repeat(cols, 4) + np.tile([0, 1, 0, 1], len(cols))
-            local = np.einsum("pij,pj->pi", frame[p], _directions(rows, cols, height))
-            if height < finest_height:
-                near = np.einsum("pk,pk->p", local, mirror_local[p]) > math.cos(cone * np.pi / height)
-            else:
-                near = np.zeros(len(p), dtype=bool)
-            leaf = ~near
-            light = pyramid.radiance(rows[leaf], cols[leaf], height) * _row_solid_angles(rows[leaf], height)[:, None]
-            add_leaves(p[leaf], local[leaf], light)
-            p, rows, cols = p[near], rows[near], cols[near]
-        out[start : start + size] = acc
-    image[mask] = out
-    return render_mod.Render(image.astype(np.float32), mask, normals)
+    return render_references([brdf], env, camera, finest_height=finest_height, base_height=base_height,
+                             cone=cone, chunk_points=chunk_points)[0]
 
 
 def reference_height(
@@ -462,14 +647,105 @@ def _camera_dict(camera: render_mod.Camera) -> dict:
     return asdict(camera)
 
 
+class RenderError(CoreError, RuntimeError):
+    """Rendering the bake or the baseline failed (Blender missing or crashed, a timeout, a bad result)."""
+
+
+class _CyclesRun:
+    """A Cycles subprocess rendering a job list, read by a thread so the caller can work meanwhile.
+
+    :meth:`result` waits for it and returns the Blender side's result dict, or raises
+    :class:`RenderError` (one line; Blender's output goes to ``blender.log`` beside the jobs file).
+    """
+
+    def __init__(self, renderer: "CyclesRenderer", manifest: dict, jobs_path: Path, log=None):
+        self.renderer = renderer
+        self.log = log
+        self.jobs_path = Path(jobs_path)
+        self.log_path = self.jobs_path.with_name("blender.log")
+        self.result_data = None
+        self.error = None
+        self.cpu_seconds = None
+        self.total = len(manifest.get("jobs", []))
+        self.root = tempfile.TemporaryDirectory(prefix="pm-validate-blender-")
+        env = dict(os.environ)
+        for var, sub in (("BLENDER_USER_RESOURCES", "resources"), ("BLENDER_USER_CONFIG", "config"),
+                         ("BLENDER_USER_SCRIPTS", "scripts"), ("BLENDER_USER_EXTENSIONS", "extensions"),
+                         ("BLENDER_USER_DATAFILES", "datafiles"), ("XDG_CACHE_HOME", "cache")):
+            env[var] = str(Path(self.root.name) / sub)
+            Path(env[var]).mkdir(parents=True, exist_ok=True)
+        script = Path(__file__).resolve().parents[1] / "tools" / "validate_blender.py"
+        self.proc = subprocess.Popen(
+            [sys.executable, str(script), str(self.jobs_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, env=env, cwd=self.root.name,
+        )
+        self.fired = threading.Event()
+        # A timer, not a check per line: a hung Blender prints nothing.
+        self.timer = threading.Timer(renderer.timeout, self._stop)
+        self.timer.start()
+        self.thread = threading.Thread(target=self._read, name="cycles-reader", daemon=True)
+        self.thread.start()
+
+    def _stop(self):
+        self.fired.set()
+        self.proc.kill()
+
+    def _read(self):
+        proc, log = self.proc, self.log
+        try:
+            with atomic_path(self.log_path) as tmp, open(tmp, "w", encoding="utf-8") as blender_log:
+                for line in proc.stdout:  # Blender's own messages interleave: they go to the log
+                    if line.startswith(RESULT_MARKER):
+                        try:
+                            data = json.loads(line[len(RESULT_MARKER):])
+                        except (ValueError, RecursionError):
+                            data = None
+                        self.result_data = data if isinstance(data, dict) else {"error": "a malformed result line"}
+                    elif line.startswith(PROGRESS_MARKER):
+                        if log:
+                            log(line[len(PROGRESS_MARKER):].rstrip())
+                    else:
+                        blender_log.write(line)
+                if hasattr(os, "wait4"):  # the subprocess's own CPU time, for the report
+                    _, status, usage = os.wait4(proc.pid, 0)
+                    proc.returncode = os.waitstatus_to_exitcode(status)
+                    self.cpu_seconds = round(usage.ru_utime + usage.ru_stime, 1)
+                else:
+                    proc.wait()
+        except Exception as exc:  # reported by result(), in the caller's thread
+            self.error = exc
+        finally:
+            self.timer.cancel()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+    def result(self) -> dict:
+        """Wait for the subprocess; its result dict (``timings``, ``n_renders``, ``blender``, ``cpu_seconds``)."""
+        self.thread.join()
+        self.root.cleanup()
+        if self.fired.is_set():
+            raise RenderError(f"Cycles rendering was stopped after {self.renderer.timeout:.0f} s (timeout); "
+                              f"Blender's output is in {self.log_path}")
+        if self.error is not None:
+            raise RenderError(f"reading the Cycles subprocess failed: {self.error}")
+        result = self.result_data
+        if not isinstance(result, dict) or result.get("error"):
+            detail = str((result or {}).get("error") or "no result line").strip().splitlines() or ["?"]
+            raise RenderError(f"tools/validate_blender.py failed (exit code {self.proc.returncode}): {detail[-1]}; "
+                              f"Blender's output is in {self.log_path}")
+        return dict(result, cpu_seconds=self.cpu_seconds)
+
+
 class CyclesRenderer:
     """Renders jobs with Cycles by running ``tools/validate_blender.py`` in a subprocess.
 
     ``samples`` per pixel (no adaptive sampling, no denoising), ``threads`` (0: all cores), ``timeout``
-    in seconds for the whole subprocess. Calling it with a job list (see :func:`validate`) writes the
-    jobs file next to the outputs and runs ``sys.executable tools/validate_blender.py JOBS.json``, which
-    writes one 32-bit float EXR per job. Blender's user folders are redirected to a temporary folder,
-    so no user preference or add-on changes what is rendered.
+    in seconds for the whole subprocess. :meth:`start` writes the job list (see :func:`validate`) to
+    ``jobs_path`` and runs ``sys.executable tools/validate_blender.py JOBS.json`` in the background (it
+    writes one 32-bit float EXR per job); calling the renderer waits for the result. Blender's user
+    folders are redirected to a temporary folder, so no user preference or add-on changes what is
+    rendered.
     """
 
     name = "cycles"
@@ -480,54 +756,18 @@ class CyclesRenderer:
         self.timeout = float(timeout)
         self.log = log
 
+    def start(self, manifest: dict, jobs_path: Path, log=None) -> _CyclesRun:
+        """Write the jobs file and start rendering; returns a handle whose ``result()`` waits.
+
+        ``log``: where the Blender side's progress lines go (default: the renderer's ``log``).
+        """
+        manifest = dict(manifest, samples=self.samples, threads=self.threads)
+        write_text_atomic(jobs_path, json.dumps(manifest, indent=1))
+        return _CyclesRun(self, manifest, jobs_path, log if log is not None else self.log)
+
     def __call__(self, manifest: dict, jobs_path: Path) -> dict:
         """Render every job of ``manifest`` (written to ``jobs_path``); return the Blender side's result."""
-        manifest = dict(manifest, samples=self.samples, threads=self.threads)
-        jobs_path = Path(jobs_path)
-        jobs_path.write_text(json.dumps(manifest, indent=1))
-        script = Path(__file__).resolve().parents[1] / "tools" / "validate_blender.py"
-        with tempfile.TemporaryDirectory(prefix="pm-validate-blender-") as root:
-            env = dict(os.environ)
-            for var, sub in (("BLENDER_USER_RESOURCES", "resources"), ("BLENDER_USER_CONFIG", "config"),
-                             ("BLENDER_USER_SCRIPTS", "scripts"), ("BLENDER_USER_EXTENSIONS", "extensions"),
-                             ("BLENDER_USER_DATAFILES", "datafiles"), ("XDG_CACHE_HOME", "cache")):
-                env[var] = str(Path(root) / sub)
-                Path(env[var]).mkdir(parents=True, exist_ok=True)
-            proc = subprocess.Popen(
-                [sys.executable, str(script), str(jobs_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                text=True, env=env, cwd=root,
-            )
-            # A timer, not a check per line: a hung Blender prints nothing.
-            fired = threading.Event()
-
-            def stop():
-                fired.set()
-                proc.kill()
-
-            timer = threading.Timer(self.timeout, stop)
-            timer.start()
-            result, tail = None, []
-            try:
-                for line in proc.stdout:  # Blender's own messages interleave; keep a tail for errors
-                    if line.startswith(RESULT_MARKER):
-                        result = json.loads(line[len(RESULT_MARKER):])
-                    elif line.startswith(PROGRESS_MARKER):
-                        if self.log:
-                            self.log(line[len(PROGRESS_MARKER):].rstrip())
-                    else:
-                        tail = (tail + [line.rstrip()])[-40:]
-                proc.wait()
-            finally:
-                timer.cancel()
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
-        if fired.is_set():
-            raise RuntimeError(f"Cycles rendering was stopped after {self.timeout:.0f} s (timeout)")
-        if result is None or result.get("error"):
-            detail = (result or {}).get("error") or "\n".join(tail)
-            raise RuntimeError(f"tools/validate_blender.py failed (exit code {proc.returncode}):\n{detail}")
-        return result
+        return self.start(manifest, jobs_path).result()
 
 
 #: How the contact sheets name the renderers.
@@ -553,7 +793,7 @@ class NumpyRenderer:
 
     def __call__(self, manifest: dict, jobs_path: Path) -> dict:
         """Render every job of ``manifest`` to its EXR; ``jobs_path`` is written for the record."""
-        Path(jobs_path).write_text(json.dumps(manifest, indent=1))
+        write_text_atomic(jobs_path, json.dumps(manifest, indent=1))
         camera = render_mod.Camera(**manifest["camera"])
         envs = {name: hdri.read_exr(path) for name, path in manifest["hdris"].items()}
         start = time.perf_counter()
@@ -595,6 +835,7 @@ def validate(
     log: Callable[[str], None] | None = None,
     extra: dict | None = None,
     reuse_renders: bool = False,
+    reference_workers: int = 0,
 ) -> dict:
     """Render, compare and report: the bake and the Principled baseline of every case against its reference.
 
@@ -614,19 +855,31 @@ def validate(
     ``reuse_renders``: keep the renders of an earlier run in ``out_dir`` whose job is unchanged (same
     camera, HDRI file, renderer sample count, kind, seed and material, and the same Principled
     parameters or a lookup texture whose weights equal the new bake's), and render only the others:
-    for re-running the references and comparisons without Cycles.
+    for re-running the references and comparisons without Cycles; a damaged ``jobs.json`` there stops
+    the run before anything is written (:func:`read_jobs`).
+
+    Parallel work: a renderer with ``start`` (:class:`CyclesRenderer`) renders in its subprocess while
+    the references are computed here, in ``reference_workers`` processes (0: one per CPU core; the
+    ``fork`` start method, else in this process). Progress lines with ETAs go to ``log``. Settings out
+    of range (:func:`check_settings`) and an unwritable ``out_dir`` fail before any work.
     """
     from .lut import LutError, read_lut, write_lut
 
-    log = log or (lambda message: None)
+    log = _locked(log or (lambda message: None))
     renderer = renderer if renderer is not None else CyclesRenderer(log=log)
+    check_settings(resolution=resolution, noise_materials=noise_materials,
+                   samples=getattr(renderer, "samples", None), threads=getattr(renderer, "threads", None),
+                   reference_workers=reference_workers)
     out = Path(out_dir).resolve()  # the renderer runs in another process, from another folder
-    for sub in ("luts", "params", "reference", "renders"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
     hdri_paths = {}
     for h in hdris:
         path = find_hdri(h)
         hdri_paths[path.stem] = str(path)
+    # Read back before anything is written, so a damaged file stops the run with nothing changed.
+    previous = read_jobs(out / "jobs.json") if reuse_renders and (out / "jobs.json").is_file() else None
+    check_output_folder(out)
+    for sub in ("luts", "params", "reference", "renders"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
     camera = render_mod.Camera(int(resolution), int(resolution))
     timings = {}
     start_all = time.perf_counter()
@@ -644,7 +897,7 @@ def validate(
             except LutError:
                 same_bake[case.name] = False
         write_lut(lut_paths[case.name], case.bake)
-        (out / "params" / f"{_safe(case.name)}.json").write_text(json.dumps(_principled_params(case.principled)))
+        write_text_atomic(out / "params" / f"{_safe(case.name)}.json", json.dumps(_principled_params(case.principled)))
         heights[case.name] = reference_height(case.bake)
 
     # 2. Cycles (or the stand-in) renders the bake and the baseline.
@@ -677,40 +930,58 @@ def validate(
         "samples": getattr(renderer, "samples", None),
         "jobs": jobs,
     }
-    previous = None
-    if reuse_renders and (out / "jobs.json").is_file():
-        try:
-            previous = json.loads((out / "jobs.json").read_text())
-        except ValueError:
-            previous = None
     pending = [j for j in jobs if not _reusable(j, manifest, previous, same_bake)]
-    (out / "jobs.json").write_text(json.dumps(manifest, indent=1))  # every job, rendered now or reused
+    write_text_atomic(out / "jobs.json", json.dumps(manifest, indent=1))  # every job, rendered now or reused
+    progress = _Progress(log)
     start = time.perf_counter()
+    run = None
+    render_result = {}
     if pending:
         log(f"rendering {len(pending)} images with {getattr(renderer, 'name', 'a renderer')}"
             + (f" ({len(jobs) - len(pending)} reused)" if len(pending) < len(jobs) else ""))
-        render_result = renderer(dict(manifest, jobs=pending), out / "render_jobs.json")
+        if hasattr(renderer, "start"):  # in the background, while the references are computed here
+            run = renderer.start(dict(manifest, jobs=pending), out / "render_jobs.json",
+                                 log=progress.relay("renders", len(pending)))
+        else:
+            render_result = renderer(dict(manifest, jobs=pending), out / "render_jobs.json")
+            timings["render_seconds"] = round(time.perf_counter() - start, 1)
     else:
         log(f"reusing all {len(jobs)} renders")
-        render_result = {}
-    timings["render_seconds"] = round(time.perf_counter() - start, 1)
+
+    # 3. References (numpy): the tabulated BRDF and the bake on one set of nodes, one process per core.
+    ref_start = time.perf_counter()
+    tasks = [(h, i) for h in hdri_paths for i in range(len(cases))]
+    envs = {h: hdri.read_exr(path) for h, path in hdri_paths.items()}
+    mask, normals, _ = render_mod.trace(camera)
+    refs, reference_cpu = {}, 0.0
+    progress.begin("references", len(tasks))
+    for (h, i), images, cpu in _reference_results(cases, envs, camera, heights, tasks, reference_workers):
+        name = cases[i].name
+        refs[h, name] = tuple(render_mod.Render(img, mask, normals) for img in images)
+        reference_cpu += cpu
+        (out / "reference" / h).mkdir(parents=True, exist_ok=True)
+        hdri.write_exr(out / "reference" / h / f"{_safe(name)}.exr", images[0])
+        progress.step("references", f"{h}/{name} (H {heights[name]}, {cpu:.1f} CPU s)")
+    timings["reference_seconds"] = round(time.perf_counter() - ref_start, 1)
+    timings["reference_cpu_seconds"] = round(reference_cpu, 1)
+    timings["reference_workers"] = _workers(reference_workers, len(tasks))
+    if run is not None:
+        if progress.remaining("renders"):
+            log("references done; waiting for the renders")
+        render_result = run.result()
+        timings["render_seconds"] = round(time.perf_counter() - start, 1)
+        timings["render_cpu_seconds"] = render_result.get("cpu_seconds")
+    timings.setdefault("render_seconds", 0.0)
     timings["renders"] = len(pending)
     timings["reused_renders"] = len(jobs) - len(pending)
 
-    # 3. References (numpy) and comparisons.
+    # 4. Comparisons.
     start = time.perf_counter()
     results, sheets = [], {}
-    reference_seconds = 0.0
-    for h, path in hdri_paths.items():
-        env = hdri.read_exr(path)
-        (out / "reference" / h).mkdir(parents=True, exist_ok=True)
+    for h in hdri_paths:
         rows = []
         for case in cases:
-            t0 = time.perf_counter()
-            ref = render_reference(case.brdf, env, camera, finest_height=heights[case.name])
-            baked_numpy = render_reference(case.bake.evaluate, env, camera, finest_height=heights[case.name])
-            reference_seconds += time.perf_counter() - t0
-            hdri.write_exr(out / "reference" / h / f"{_safe(case.name)}.exr", ref.image)
+            ref, baked_numpy = refs[h, case.name]
             images = {
                 (kind, seed): hdri.read_exr(out / "renders" / h / f"{_safe(case.name)}.{kind}.s{seed}.exr")
                 for kind in ("bake", "principled")
@@ -730,9 +1001,9 @@ def validate(
             if case.name in noisy:
                 noise = {}
                 for kind in ("bake", "principled"):
-                    mask = imagediff.erode(ref.mask, 1)
-                    de = imagediff.ciede2000(images[kind, 0], images[kind, 1], mask)
-                    noise[kind] = {k: v for k, v in imagediff.summary(de, mask).items() if k in ("mean", "p95", "max")}
+                    eroded = imagediff.erode(ref.mask, 1)
+                    de = imagediff.ciede2000(images[kind, 0], images[kind, 1], eroded)
+                    noise[kind] = {k: v for k, v in imagediff.summary(de, eroded).items() if k in ("mean", "p95", "max")}
                 entry["noise"] = noise
             results.append(entry)
             rows.append((case.name, ref, images["bake", 0], images["principled", 0], bake_de, base_de,
@@ -741,14 +1012,202 @@ def validate(
                 f"  (quadrature {quad_stats['mean']:.2f}, H {heights[case.name]})")
         sheets[h] = write_contact_sheet(rows, out / f"contact_sheet_{_safe(h)}.png", h, max_rows=sheet_rows,
                                         renderer=RENDERER_LABELS.get(getattr(renderer, "name", ""), "renderer"))
-    timings["reference_seconds"] = round(reference_seconds, 1)
-    timings["compare_seconds"] = round(time.perf_counter() - start - reference_seconds, 1)
+    timings["compare_seconds"] = round(time.perf_counter() - start, 1)
     timings["total_seconds"] = round(time.perf_counter() - start_all, 1)
 
     report = make_report(cases, results, hdri_paths, camera, renderer, render_result, timings, sheets,
                          thresholds=thresholds, extra=extra)
-    (out / "report.json").write_text(json.dumps(report, indent=1, allow_nan=True))
+    write_text_atomic(out / "report.json", json.dumps(report, indent=1, allow_nan=True))
     return report
+
+
+# --------------------------------------------------------------------------------------------------
+# The pipeline's helpers: settings, files read back, parallel references, progress
+
+
+#: Largest image side validate accepts: references cost ~pixels x 5,000 BRDF evaluations (a 512 x 512
+#: sweep would take days), and Cycles' time grows the same way.
+MAX_RESOLUTION = 1024
+MAX_SAMPLES = 1 << 16
+#: Largest jobs file read back (``--reuse-renders``); the full sweep's is ~0.3 MB.
+MAX_JOBS_BYTES = 64 << 20
+
+
+def check_settings(*, resolution=DEFAULT_RESOLUTION, noise_materials=0, samples=None, threads=None,
+                   reference_workers=None) -> None:
+    """Refuse out-of-range settings in one line (:class:`.errors.UsageError`) before any work starts."""
+
+    def need(name, value, lo, hi):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= int(value) <= hi:
+            raise UsageError(f"{name} must be an integer from {lo} to {hi}, got {value!r}")
+
+    need("--resolution", resolution, 1, MAX_RESOLUTION)
+    need("--noise-materials", noise_materials, 0, 10_000)
+    if samples is not None:
+        need("--samples", samples, 1, MAX_SAMPLES)
+    if threads is not None:
+        need("--threads", threads, 0, 1024)
+    if reference_workers is not None:
+        need("--reference-workers", reference_workers, 0, 1024)
+
+
+def check_output_folder(out: Path) -> None:
+    """Create ``out`` if needed and check that a file can be written there; one-line :class:`.errors.CoreError`.
+
+    Run before any long step, so an unwritable folder fails at once rather than after the renders.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CoreError(f"--out {out} exists and is not a folder; give a folder path")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".tmp", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise CoreError(f"cannot write to the output folder {out}: {exc.strerror or exc}; "
+                        "give a writable --out") from None
+
+
+def read_jobs(path: Path) -> dict:
+    """An earlier run's jobs file (:data:`JOBS_KIND`), checked; :class:`.errors.CoreError` in one line.
+
+    Checked: a regular file of at most :data:`MAX_JOBS_BYTES`, JSON (any nesting depth is caught), the
+    kind and version, and the structure :func:`_reusable` reads (``camera``, ``hdris`` objects and
+    ``jobs`` a list of objects).
+    """
+    path = Path(path)
+    fix = "delete it or run without --reuse-renders"
+    if not path.is_file():
+        raise CoreError(f"{path} is not a regular file; {fix}")
+    size = path.stat().st_size
+    if size > MAX_JOBS_BYTES:
+        raise CoreError(f"{path} is {size} bytes, more than a jobs file's {MAX_JOBS_BYTES}; {fix}")
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CoreError(f"{path} is not valid JSON ({str(exc).splitlines()[0]}); {fix}") from None
+    except RecursionError:
+        raise CoreError(f"{path} is nested too deeply to be a jobs file; {fix}") from None
+    if not isinstance(data, dict) or data.get("kind") != JOBS_KIND:
+        raise CoreError(f"{path} is not a {JOBS_KIND} file; {fix}")
+    if data.get("format_version") != JOBS_VERSION:
+        raise CoreError(f"{path} has format version {data.get('format_version')!r}, not {JOBS_VERSION}; {fix}")
+    if not (isinstance(data.get("camera"), dict) and isinstance(data.get("hdris"), dict)
+            and isinstance(data.get("jobs"), list) and all(isinstance(j, dict) for j in data["jobs"])):
+        raise CoreError(f"{path} lacks the camera, hdris or jobs of a jobs file (wrong structure); {fix}")
+    return data
+
+
+def _locked(log: Callable[[str], None]) -> Callable[[str], None]:
+    """``log`` made safe to call from the Cycles reader thread and the main thread at once."""
+    lock = threading.Lock()
+
+    def locked(message: str) -> None:
+        with lock:
+            log(message)
+
+    return locked
+
+
+def _clock(seconds: float) -> str:
+    seconds = max(0, int(round(seconds)))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}" if seconds >= 3600 \
+        else f"{seconds // 60}:{seconds % 60:02d}"
+
+
+class _Progress:
+    """Progress lines with an ETA per stream (renders, references) and for the whole, on ``log`` (stderr).
+
+    Each stream's ETA is its elapsed time over the items done times the items left; the streams run at
+    once, so the whole finishes with the slowest: ``all`` is the largest stream ETA.
+    """
+
+    def __init__(self, log):
+        self.log = log
+        self.streams = {}
+        self.lock = threading.Lock()
+
+    def begin(self, name: str, total: int) -> None:
+        with self.lock:
+            self.streams.setdefault(name, [time.perf_counter(), 0, int(total)])
+
+    def remaining(self, name: str) -> int:
+        s = self.streams.get(name)
+        return 0 if s is None else s[2] - s[1]
+
+    def _eta(self, s) -> float:
+        start, done, total = s
+        return (time.perf_counter() - start) / done * (total - done) if done else float("inf")
+
+    def step(self, name: str, message: str, done: int | None = None) -> None:
+        with self.lock:
+            s = self.streams[name]
+            s[1] = s[1] + 1 if done is None else int(done)
+            etas = [self._eta(v) for v in self.streams.values() if v[1] < v[2]]
+            overall = max(etas) if etas else 0.0
+            line = (f"{name} [{s[1]}/{s[2]}] {message}; elapsed {_clock(time.perf_counter() - s[0])}, "
+                    f"ETA {_clock(self._eta(s)) if s[1] else '?'}"
+                    f" (all: {_clock(overall) if np.isfinite(overall) else '?'})")
+        self.log(line)
+
+    def relay(self, name: str, total: int):
+        """A log callback for the renderer: its ``[k/n] ...`` lines become progress steps of ``name``."""
+        self.begin(name, total)
+
+        def relay(message: str) -> None:
+            head, _, rest = message.partition("] ")
+            if head.startswith("[") and "/" in head and head[1:].split("/")[0].isdigit():
+                self.step(name, rest, done=int(head[1:].split("/")[0]))
+            else:
+                self.log(message)
+
+        return relay
+
+
+def _workers(requested: int | None, n_tasks: int) -> int:
+    """Reference processes: ``requested``, or one per CPU core for 0/None; never more than the tasks."""
+    n = int(requested) if requested else (os.cpu_count() or 1)
+    return max(1, min(n, n_tasks))
+
+
+#: What the forked reference workers inherit (set just before the pool starts, cleared after).
+_WORKER_STATE: dict = {}
+
+
+def _reference_task(task):
+    """One (HDRI, material) of the references: both images (float32) and this process's CPU seconds."""
+    s = _WORKER_STATE
+    h, i = task
+    case = s["cases"][i]
+    t0 = time.process_time()
+    renders = render_references([case.brdf, case.bake.evaluate], s["envs"][h], s["camera"],
+                                finest_height=s["heights"][case.name])
+    return task, tuple(r.image for r in renders), time.process_time() - t0
+
+
+def _reference_results(cases, envs, camera, heights, tasks, workers):
+    """Yield ``((hdri, case index), (reference image, bake image), CPU seconds)`` for every task.
+
+    With more than one worker and the ``fork`` start method (Linux), in a process pool whose workers
+    inherit the cases (MERL tables are not re-sent); otherwise in this process. The results do not
+    depend on the order or the process (each image is computed alone, by the same code).
+    """
+    import multiprocessing
+
+    _WORKER_STATE.update(cases=cases, envs=envs, camera=camera, heights=heights)
+    try:
+        n = _workers(workers, len(tasks))
+        if n > 1 and "fork" in multiprocessing.get_all_start_methods():
+            # The largest levels first, so that no long task starts last.
+            order = sorted(tasks, key=lambda t: -heights[cases[t[1]].name])
+            with multiprocessing.get_context("fork").Pool(n) as pool:
+                yield from pool.imap_unordered(_reference_task, order)
+        else:
+            for task in tasks:
+                yield _reference_task(task)
+    finally:
+        _WORKER_STATE.clear()
 
 
 def _reusable(job: dict, manifest: dict, previous: dict | None, same_bake: dict) -> bool:
@@ -894,6 +1353,8 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
                    "building it from the upstream data (~1 min, 5 GB)")
     p.add_argument("--renderer", choices=("cycles", "numpy"), default="cycles",
                    help="'numpy': a noise-free stand-in for Cycles (checks the pipeline, not Blender)")
+    p.add_argument("--reference-workers", type=int, default=0,
+                   help="processes for the numpy references, beside Cycles (0: one per CPU core)")
     p.add_argument("--reuse-renders", action="store_true",
                    help="keep an earlier run's renders in --out whose jobs are unchanged (re-run the comparisons)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
@@ -911,32 +1372,41 @@ def cmd_validate(args) -> int:
         print(message, file=sys.stderr, flush=True)
 
     start = time.perf_counter()
+    # Everything that can be checked is checked before the basis build (~1 min) and the renders.
+    check_settings(resolution=args.resolution, noise_materials=args.noise_materials, samples=args.samples,
+                   threads=args.threads, reference_workers=args.reference_workers)
+    out = Path(args.out).resolve()
+    if args.reuse_renders and (out / "jobs.json").is_file():
+        read_jobs(out / "jobs.json")
     try:
         for h in args.hdri:
             find_hdri(h)
-        if args.basis is not None:
-            space = PCSpace.load(args.basis)
-        else:
-            from .basis import build_from_nbrdf
+        space = PCSpace.load(args.basis) if args.basis is not None else None
+        if space is not None:  # unknown material names fail now, not after the output folder is made
+            names = select_materials(space.training_names_, args.materials)
+        elif not str(args.materials).strip().lower() == "all" and str(args.materials).strip().isdigit():
+            select_materials(["?"], args.materials)  # N < 1
+    except (ValueError, OSError) as exc:
+        raise CoreError(str(exc)) from None
+    check_output_folder(out)
+    if space is None:
+        from .basis import build_from_nbrdf
 
-            root = data.resolve_data_dir(("merl_nbrdf",), allow_download=args.download)
-            log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~1 min)")
-            space = build_from_nbrdf(root / "merl_nbrdf")
-        names = select_materials(space.training_names_, args.materials)
-    except (ValueError, OSError, data.DataNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+        root = data.resolve_data_dir(("merl_nbrdf",), allow_download=args.download)
+        log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~1 min)")
+        space = build_from_nbrdf(root / "merl_nbrdf")
+        try:
+            names = select_materials(space.training_names_, args.materials)
+        except ValueError as exc:
+            raise CoreError(str(exc)) from None
     cases = merl_cases(space, names, log=log)
     renderer = (CyclesRenderer(args.samples, args.threads, log=log) if args.renderer == "cycles"
                 else NumpyRenderer(cases))
-    try:
-        report = validate(cases, args.hdri, args.out, resolution=args.resolution, renderer=renderer,
-                          noise_materials=args.noise_materials, log=log, reuse_renders=args.reuse_renders,
-                          extra={"basis": str(args.basis) if args.basis else "built from merl_nbrdf",
-                                 "command": " ".join(sys.argv)})
-    except RuntimeError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    report = validate(cases, args.hdri, out, resolution=args.resolution, renderer=renderer,
+                      noise_materials=args.noise_materials, log=log, reuse_renders=args.reuse_renders,
+                      reference_workers=args.reference_workers,
+                      extra={"basis": str(args.basis) if args.basis else "built from merl_nbrdf",
+                             "command": " ".join(sys.argv)})
     print(format_summary(report))
     print(f"wall time {time.perf_counter() - start:.0f} s; report {Path(args.out) / 'report.json'}")
     return 0 if report["passed"] else 2

@@ -282,13 +282,9 @@ def test_a_regressed_bake_fails_the_thresholds(analytic_cases, tmp_path):
 
 
 def test_cli_reports_a_bad_hdri_without_a_traceback(tmp_path, capsys):
-    import argparse
+    from core import cli
 
-    parser = argparse.ArgumentParser()
-    v.add_cli(parser.add_subparsers())
-    args = parser.parse_args(["validate", "--hdri", str(tmp_path / "missing.exr"), "--out", str(tmp_path)])
-    assert args.resolution == v.DEFAULT_RESOLUTION and args.samples == v.DEFAULT_SAMPLES
-    assert args.func(args) == 1
+    assert cli.main(["validate", "--hdri", str(tmp_path / "missing.exr"), "--out", str(tmp_path)]) == 1
     assert "error: no HDRI" in capsys.readouterr().err
 
 
@@ -345,3 +341,188 @@ def test_a_relative_output_folder_reaches_the_renderer_as_absolute_paths(analyti
     paths = [seen["jobs_path"], *(Path(p) for p in seen["manifest"]["hdris"].values())]
     paths += [Path(job[key]) for job in jobs for key in ("out", "lut") if key in job]
     assert len(paths) == 5 and all(p.is_absolute() for p in paths), paths  # jobs, HDRI, 2 renders, LUT
+
+
+# ---------------------------------------------------------------------------------------------
+# The lean sweep: one set of nodes for several BRDFs, the bake's separable kernel, the MERL lookup
+
+
+def _rel(a: render.Render, b: render.Render) -> float:
+    x, y = a.image[a.mask].astype(np.float64), b.image[b.mask].astype(np.float64)
+    return float(np.max(np.abs(x - y)) / np.max(np.abs(x)))
+
+
+def test_the_bake_kernel_and_shared_nodes_equal_one_brdf_at_a_time(analytic_cases, env):
+    """render_references sums each BRDF as render_reference does with a plain callable.
+
+    The bake's kernel (weights per point, zero lobes skipped, lobes summed before the weights) reorders
+    float64 sums only, and the images are float32: 1e-5 relative is ~100 float32 steps, far below
+    anything CIEDE2000 sees and far above reordering error (~1e-13).
+    """
+    case = analytic_cases[0]
+    bake = case.bake
+    plain = lambda wi, wo: bake.evaluate(wi, wo)  # noqa: E731  (not recognised as a bake: the generic sum)
+    assert isinstance(v._kernel(bake.evaluate), v._BakeKernel) and isinstance(v._kernel(plain), v._GenericKernel)
+    both = v.render_references([bake.evaluate, plain, case.brdf], env, SMALL, finest_height=256)
+    alone = v.render_reference(case.brdf, env, SMALL, finest_height=256)
+    assert _rel(both[1], both[0]) < 1e-5
+    np.testing.assert_array_equal(both[2].image, alone.image)  # the same code and order: the same floats
+    # A bake with lobes of zero weight: the skipped columns change nothing.
+    w = bake.weights.copy()
+    w[:, 2:4] = 0.0
+    sparse = Bake(bake.roughness, bake.cos_theta_o, w, bake.relative_error)
+    fast, slow = v.render_references([sparse.evaluate, lambda wi, wo: sparse.evaluate(wi, wo)], env, SMALL,
+                                     finest_height=128)
+    np.testing.assert_array_equal(v._BakeKernel(sparse).lobes, np.flatnonzero(w.max(axis=(0, 2)) > 0))
+    assert len(v._BakeKernel(sparse).lobes) <= w.shape[1] - 2
+    assert _rel(slow, fast) < 1e-5
+
+
+def test_merl_brdf_picks_the_cells_of_grid_lookup():
+    """The dot-product Rusinkiewicz angles pick grid.lookup's cells except within rounding of an edge."""
+    from core.grid import lookup
+
+    rng = np.random.default_rng(3)
+    table = rng.random((90, 90, 180, 3))
+
+    def hemisphere(n):
+        d = rng.normal(size=(n, 3))
+        d[:, 2] = np.abs(d[:, 2])
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    wi, wo = hemisphere(200_000), hemisphere(200_000)
+    wi[:1000] = wo[:1000] * np.array([-1.0, -1.0, 1.0])  # exact mirror pairs: theta_d = theta_o, phi_h = phi_o
+    wi[1000:1100] = wo[1000:1100] = np.array([0.0, 0.0, 1.0])  # both on the normal: h on the normal
+    fast = render.merl_brdf(table)(wi, wo)
+    slow = lookup(table, wi, wo)
+    same = np.all(fast == slow, axis=1)
+    assert same[1000:1100].all()
+    assert same.mean() > 0.9999  # cells differ only where an angle is within ~1e-15 of an edge
+
+
+def test_reference_results_in_a_pool_equal_those_in_process(analytic_cases, env):
+    """Two worker processes give the images one process gives (same code; 1e-6: float32 output)."""
+    cases = analytic_cases[:2]
+    heights = {c.name: 64 for c in cases}
+    tasks = [("sky", 0), ("sky", 1)]
+    serial = {t: imgs for t, imgs, _ in v._reference_results(cases, {"sky": env}, SMALL, heights, tasks, 1)}
+    pooled = {t: imgs for t, imgs, _ in v._reference_results(cases, {"sky": env}, SMALL, heights, tasks, 2)}
+    assert set(pooled) == set(tasks) and not v._WORKER_STATE
+    for t in tasks:
+        for a, b in zip(serial[t], pooled[t]):
+            np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-7)
+
+
+def test_progress_lines_carry_an_eta():
+    lines = []
+    p = v._Progress(lines.append)
+    p.begin("references", 4)
+    relay = p.relay("renders", 10)
+    p.step("references", "a")
+    relay("[3/10] studio/x/bake/s0: 1.0 s")
+    relay("a line without a count")
+    assert lines[0].startswith("references [1/4] a; elapsed ") and "ETA " in lines[0] and "(all: " in lines[0]
+    assert lines[1].startswith("renders [3/10] studio/x/bake/s0: 1.0 s; elapsed ") and "ETA" in lines[1]
+    assert lines[2] == "a line without a count"
+    assert p.remaining("renders") == 7 and p.remaining("references") == 3
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input: one line, non-zero exit, no traceback, nothing on disk changed
+
+
+def _snapshot(root: Path) -> dict:
+    return {str(p.relative_to(root)): (p.is_dir(), p.read_bytes() if p.is_file() else None)
+            for p in sorted(root.rglob("*"))}
+
+
+def _deep(n: int) -> str:
+    return "[" * n + "]" * n
+
+
+@pytest.mark.parametrize("argv", [
+    ["--resolution", "0"], ["--resolution", "-3"], ["--resolution", "100000"],
+    ["--samples", "0"], ["--samples", "-1"], ["--samples", "1000000000"],
+    ["--threads", "-1"], ["--noise-materials", "-1"], ["--reference-workers", "-2"],
+], ids=lambda a: " ".join(a))
+def test_cli_refuses_bad_numbers_in_one_line_before_any_work(tmp_path, capsys, argv):
+    from core import cli
+
+    (tmp_path / "keep.txt").write_text("x")
+    before = _snapshot(tmp_path)
+    out = tmp_path / "out"
+    assert cli.main(["validate", "--out", str(out), *argv]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and argv[0] in err[0], err
+    assert _snapshot(tmp_path) == before and not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["under-a-file", "is-a-file"])
+def test_cli_refuses_an_unwritable_out_before_any_work(tmp_path, capsys, kind):
+    from core import cli
+
+    (tmp_path / "file.txt").write_text("not a folder")
+    out = tmp_path / "file.txt" / "sub" if kind == "under-a-file" else tmp_path / "file.txt"
+    before = _snapshot(tmp_path)
+    # No --basis: the 5 GB basis build would come next; the folder check must stop the run before it.
+    assert cli.main(["validate", "--out", str(out), "--materials", "2"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "file.txt" in err[0], err
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("content", [
+    "[1, 2, 3]", '{"kind": "perceptual-materials-validation-jobs", "format_version": 1, "jobs": 5}',
+    '{"kind": "perceptual-materials-validation-jobs", "format_version": 1, "camera": {}, "hdris": {}, "jobs": [1]}',
+    '{"kind": "perceptual-materials-validation-jobs", "format_version": 99}', '{"kind": "other"}',
+    "{not json", b"\\xff\\xfe", _deep(100_000), '{"a": ' * 100_000 + "1" + "}" * 100_000,
+], ids=["list", "jobs-not-a-list", "job-not-an-object", "future-version", "wrong-kind", "not-json",
+        "not-utf8", "deep-list", "deep-object"])
+def test_a_damaged_jobs_file_is_one_line_and_changes_nothing(tmp_path, capsys, content):
+    from core import cli
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "jobs.json").write_bytes(content if isinstance(content, bytes) else content.encode("utf-8"))
+    before = _snapshot(tmp_path)
+    assert cli.main(["validate", "--out", str(out), "--reuse-renders"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "jobs.json" in err[0], err
+    assert _snapshot(tmp_path) == before
+    with pytest.raises(v.CoreError, match="jobs.json"):
+        v.read_jobs(out / "jobs.json")
+
+
+def test_the_cli_misuse_exits_without_a_traceback_in_a_real_process(tmp_path):
+    """The same refusal through ``python -m core`` itself: exit code 1, one line, no traceback."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "core", "validate", "--resolution", "0", "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=300,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and proc.stderr.startswith("error: --resolution")
+    assert not (tmp_path / "out").exists()
+
+
+def test_validate_api_refuses_bad_settings_before_writing(analytic_cases, tmp_path):
+    with pytest.raises(v.UsageError, match="--resolution"):
+        v.validate(analytic_cases[:1], ["courtyard"], tmp_path / "out", resolution=0,
+                   renderer=v.NumpyRenderer(analytic_cases[:1]))
+    assert not (tmp_path / "out").exists()
+
+
+def test_reports_params_and_jobs_go_through_the_atomic_writer(analytic_cases, tmp_path, monkeypatch):
+    written = []
+    real = v.write_text_atomic
+
+    def spy(path, text):
+        written.append(Path(path).relative_to(tmp_path).as_posix())
+        real(path, text)
+
+    monkeypatch.setattr(v, "write_text_atomic", spy)
+    cases = analytic_cases[:1]
+    v.validate(cases, ["courtyard"], tmp_path, resolution=8, renderer=v.NumpyRenderer(cases), noise_materials=0)
+    assert {"report.json", "jobs.json", "render_jobs.json", f"params/{v._safe(cases[0].name)}.json"} <= set(written)
+    assert not list(tmp_path.rglob("*.tmp"))
