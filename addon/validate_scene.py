@@ -113,9 +113,18 @@ def render_jobs(manifest: dict, progress=None) -> dict:
     ``kind`` ("bake" or "principled"), ``lut`` or ``params``, ``seed``, ``out``}]. ``progress(message)``
     is called after each render. Returns ``{"timings": {...}, "n_renders": int, "blender": version}``.
     """
+    if not isinstance(manifest, dict):
+        raise ValueError(f"not a {JOBS_KIND} job list: a JSON {type(manifest).__name__}, not an object")
     if manifest.get("kind") != JOBS_KIND or manifest.get("format_version") != JOBS_VERSION:
         raise ValueError(f"not a {JOBS_KIND} v{JOBS_VERSION} job list: {manifest.get('kind')!r} "
                          f"v{manifest.get('format_version')!r}")
+    jobs = manifest.get("jobs")
+    if not (isinstance(manifest.get("camera"), dict) and isinstance(manifest.get("hdris"), dict)
+            and isinstance(jobs, list) and all(isinstance(j, dict) for j in jobs)):
+        raise ValueError("the job list lacks a camera object, an hdris object or a jobs list of objects")
+    missing = sorted({k for j in jobs for k in ("id", "hdri", "material", "kind", "seed", "out") if k not in j})
+    if missing:
+        raise ValueError(f"jobs without the field(s) {', '.join(missing)}")
     camera = Camera(**manifest["camera"])
     timings = {"bake": [], "principled": [], "scene": []}
     jobs = manifest["jobs"]

@@ -41,6 +41,16 @@ highlight. No 5-component MERL reconstruction has such a lobe (chrome's sharpest
 r = 0.05); and what remains is measured by the report's ``quadrature`` check: the bake rendered by the
 same quadrature against the bake rendered by Cycles (which integrates GGX lobes exactly, up to noise).
 
+Cost. The nodes depend on the geometry and the levels, not on the BRDF, so :func:`render_references`
+builds them once per (material, HDRI) and sums both the reference and the bake (the ``quadrature``
+check) on them; the bake's sum uses that its weights depend on the view only (:class:`_BakeKernel`:
+weights and the view's Smith Lambda once per point, the lobes of all pairs in one broadcast, lobes of
+zero weight skipped), and the MERL lookup computes the Rusinkiewicz angles from dot products
+(:class:`.render.MerlBRDF`). The images are those of one BRDF at a time to float32 rounding
+(``benchmarks/bench_reference.py`` prints old and new side by side: 1.5-2.1 times less CPU, max
+difference 0). :func:`validate` computes the references in one process per core while Cycles renders
+in its subprocess, and logs progress lines with ETAs.
+
 Units and frames: radiance is linear Rec.709 in the environment's units; directions are world (z-up)
 as in :mod:`.render`; BRDFs are ``f(wi, wo) -> (N, 3)`` in 1/sr in the local shading frame (+z normal).
 """
@@ -954,14 +964,15 @@ def validate(
     envs = {h: hdri.read_exr(path) for h, path in hdri_paths.items()}
     mask, normals, _ = render_mod.trace(camera)
     refs, reference_cpu = {}, 0.0
-    progress.begin("references", len(tasks))
+    cost = {c.name: _reference_cost(heights[c.name]) for c in cases}
+    progress.begin("references", len(tasks), sum(cost[cases[i].name] for _, i in tasks))
     for (h, i), images, cpu in _reference_results(cases, envs, camera, heights, tasks, reference_workers):
         name = cases[i].name
         refs[h, name] = tuple(render_mod.Render(img, mask, normals) for img in images)
         reference_cpu += cpu
         (out / "reference" / h).mkdir(parents=True, exist_ok=True)
         hdri.write_exr(out / "reference" / h / f"{_safe(name)}.exr", images[0])
-        progress.step("references", f"{h}/{name} (H {heights[name]}, {cpu:.1f} CPU s)")
+        progress.step("references", f"{h}/{name} (H {heights[name]}, {cpu:.1f} CPU s)", weight=cost[name])
     timings["reference_seconds"] = round(time.perf_counter() - ref_start, 1)
     timings["reference_cpu_seconds"] = round(reference_cpu, 1)
     timings["reference_workers"] = _workers(reference_workers, len(tasks))
@@ -1119,8 +1130,9 @@ def _clock(seconds: float) -> str:
 class _Progress:
     """Progress lines with an ETA per stream (renders, references) and for the whole, on ``log`` (stderr).
 
-    Each stream's ETA is its elapsed time over the items done times the items left; the streams run at
-    once, so the whole finishes with the slowest: ``all`` is the largest stream ETA.
+    Each stream's ETA is its elapsed time over the work done times the work left, work being the items
+    or, where given, their estimated costs (``weight``); the streams run at once, so the whole finishes
+    with the slowest: ``all`` is the largest stream ETA.
     """
 
     def __init__(self, log):
@@ -1128,22 +1140,26 @@ class _Progress:
         self.streams = {}
         self.lock = threading.Lock()
 
-    def begin(self, name: str, total: int) -> None:
+    def begin(self, name: str, total: int, total_weight: float | None = None) -> None:
         with self.lock:
-            self.streams.setdefault(name, [time.perf_counter(), 0, int(total)])
+            # start, items done, items, work done, work
+            self.streams.setdefault(name, [time.perf_counter(), 0, int(total), 0.0,
+                                           float(total if total_weight is None else total_weight)])
 
     def remaining(self, name: str) -> int:
         s = self.streams.get(name)
         return 0 if s is None else s[2] - s[1]
 
     def _eta(self, s) -> float:
-        start, done, total = s
-        return (time.perf_counter() - start) / done * (total - done) if done else float("inf")
+        start, _, _, work_done, work = s
+        return (time.perf_counter() - start) / work_done * max(work - work_done, 0.0) if work_done else float("inf")
 
-    def step(self, name: str, message: str, done: int | None = None) -> None:
+    def step(self, name: str, message: str, done: int | None = None, weight: float = 1.0) -> None:
         with self.lock:
             s = self.streams[name]
+            before = s[1]
             s[1] = s[1] + 1 if done is None else int(done)
+            s[3] += weight * (s[1] - before)
             etas = [self._eta(v) for v in self.streams.values() if v[1] < v[2]]
             overall = max(etas) if etas else 0.0
             line = (f"{name} [{s[1]}/{s[2]}] {message}; elapsed {_clock(time.perf_counter() - s[0])}, "
@@ -1163,6 +1179,14 @@ class _Progress:
                 self.log(message)
 
         return relay
+
+
+def _reference_cost(height: int) -> float:
+    """Relative cost of a reference at ``height`` rows, for the ETA: each level adds ~0.5 of the base's.
+
+    Measured (64 x 64, two shared cores): ~7.5 CPU s at 64 rows, ~17 at 256, ~30 at 2048.
+    """
+    return 1.0 + 0.5 * max(math.log2(max(int(height), 64) / 64), 0.0)
 
 
 def _workers(requested: int | None, n_tasks: int) -> int:

@@ -44,7 +44,10 @@ def main(argv=None) -> int:
         print(__doc__, file=sys.stderr)
         return 1
     try:
-        manifest = json.loads(Path(argv[0]).read_text())
+        try:
+            manifest = json.loads(Path(argv[0]).read_text(encoding="utf-8"))
+        except RecursionError:
+            raise ValueError(f"{argv[0]} is nested too deeply to be a job list") from None
         _load_package()
         from perceptual_materials.addon import validate_scene
 
