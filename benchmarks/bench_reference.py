@@ -3,14 +3,15 @@
     python benchmarks/bench_reference.py --basis BASIS.npz [--materials 6] [--hdri studio courtyard]
     MATERIAL_APPEARANCE_DATA=../shared/upstream python benchmarks/bench_reference.py   # builds the basis (~3 min, 5 GB)
 
-For each material and HDRI, at the validation's resolution (64 x 64) and the material's quadrature level
+For each material, under the HDRIs, at the validation's resolution (64 x 64) and the material's quadrature level
 (:func:`core.validate.reference_height`), renders what validate renders per (material, HDRI) -- the
 reference (the tabulated BRDF, nearest MERL cell) and the bake by the same quadrature (the report's
 ``quadrature`` check) -- twice in this process:
 
 - old: the quadrature as it was before the sweep was made lean (a frozen copy below, with
   :func:`core.grid.lookup` as the MERL BRDF), once per BRDF;
-- new: :func:`core.validate.render_references`, both BRDFs on one set of quadrature nodes.
+- new: :func:`core.validate.render_references`, both BRDFs and all HDRIs on one set of quadrature
+  nodes (the BRDF values are computed once and shared by the HDRIs), as validate's workers run it.
 
 Prints CPU seconds (``time.process_time``: this process only, so other programs on a shared machine
 slow the wall clock but not these figures) of each, their ratio, and how far the images are apart (max
@@ -163,32 +164,31 @@ def main(argv=None) -> int:
         space = build_from_nbrdf(data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf")
     cases = v.merl_cases(space, v.select_materials(space.training_names_, args.materials))
     camera = render_mod.Camera(args.resolution, args.resolution)
-    print(f"{'hdri':<10} {'material':<26} {'H':>5} {'old cpu s':>10} {'new cpu s':>10} {'ratio':>6}"
-          f"  {'max rel diff':>12} {'dE old/new':>10}")
+    print(f"{'material':<26} {'H':>5} {'old cpu s':>10} {'new cpu s':>10} {'ratio':>6}  {'max rel diff':>12} {'dE old/new':>10}")
     total_old = total_new = 0.0
-    for h in args.hdri:
-        env = hdri.read_exr(v.find_hdri(h))
-        for case in cases:
-            height = v.reference_height(case.bake)
-            t0 = time.process_time()
-            new_ref, new_bake = v.render_references([case.brdf, case.bake.evaluate], env, camera,
-                                                    finest_height=height)
-            new = time.process_time() - t0
-            total_new += new
-            if args.no_old:
-                print(f"{h:<10} {case.name:<26} {height:5d} {'':>10} {new:10.2f}")
-                continue
-            table = case.brdf.table
-            t0 = time.process_time()
+    envs = [hdri.read_exr(v.find_hdri(h)) for h in args.hdri]
+    for case in cases:
+        height = v.reference_height(case.bake)
+        t0 = time.process_time()
+        new = v.render_references([case.brdf, case.bake.evaluate], envs, camera, finest_height=height)
+        new_cpu = time.process_time() - t0
+        total_new += new_cpu
+        if args.no_old:
+            print(f"{case.name:<26} {height:5d} {'':>10} {new_cpu:10.2f}", flush=True)
+            continue
+        table = case.brdf.table
+        diff = de = 0.0
+        t0 = time.process_time()
+        for env, (new_ref, new_bake) in zip(envs, new):
             old_ref = old_render_reference(lambda wi, wo: grid.lookup(table, wi, wo), env, camera,
                                            finest_height=height)
             old_bake = old_render_reference(case.bake.evaluate, env, camera, finest_height=height)
-            old = time.process_time() - t0
-            total_old += old
-            diff = max(_max_rel(old_ref, new_ref), _max_rel(old_bake, new_bake))
-            de = max(_mean_de(old_ref, new_ref), _mean_de(old_bake, new_bake))
-            print(f"{h:<10} {case.name:<26} {height:5d} {old:10.2f} {new:10.2f} {old / new:6.2f}  {diff:12.2e} {de:10.2e}",
-                  flush=True)
+            diff = max(diff, _max_rel(old_ref, new_ref), _max_rel(old_bake, new_bake))
+            de = max(de, _mean_de(old_ref, new_ref), _mean_de(old_bake, new_bake))
+        old_cpu = time.process_time() - t0
+        total_old += old_cpu
+        print(f"{case.name:<26} {height:5d} {old_cpu:10.2f} {new_cpu:10.2f} {old_cpu / new_cpu:6.2f}  {diff:12.2e} "
+              f"{de:10.2e}", flush=True)
     n = len(cases) * len(args.hdri)
     if not args.no_old:
         print(f"total over {n} (material, HDRI): old {total_old:.1f} CPU s, new {total_new:.1f} CPU s, "

@@ -228,15 +228,18 @@ class _GenericKernel:
     def __init__(self, f):
         self.f = f
 
-    def start(self, wo_local: np.ndarray) -> None:
+    def start(self, wo_local: np.ndarray, n_envs: int = 1) -> None:
         self.wo = wo_local
-        self.acc = np.zeros((len(wo_local), 3))
+        self.acc = [np.zeros((len(wo_local), 3)) for _ in range(n_envs)]
 
-    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: np.ndarray) -> None:
+    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: list) -> None:
+        """Add pairs (point indices p, sorted; local wi); ``light_cos``: per environment, L cos_i dOmega (K, 3)."""
         value = np.asarray(self.f(wi_local, self.wo[p]), dtype=np.float64)
-        self.acc += _segment_sum(p, value * light_cos, len(self.wo))
+        for acc, lc in zip(self.acc, light_cos):
+            acc += _segment_sum(p, value * lc, len(self.wo))
 
-    def finish(self) -> np.ndarray:
+    def finish(self) -> list:
+        """The sums (P, 3), one per environment."""
         return self.acc
 
 
@@ -268,15 +271,15 @@ class _BakeKernel:
         lam = 0.5 * x / (1.0 + np.sqrt(1.0 + x))
         return np.where((c > 0.0)[:, None], lam, np.inf)
 
-    def start(self, wo_local: np.ndarray) -> None:
+    def start(self, wo_local: np.ndarray, n_envs: int = 1) -> None:
         self.wo = wo_local
         cos_o = wo_local[:, 2]
         self.cos_o = cos_o
         self.lam_o = self._lambda(cos_o)
         self.weights = self.bake.weights_at(cos_o)[:, self.lobes]  # (P, lobes, 3)
-        self.acc = np.zeros(self.weights.shape)
+        self.acc = [np.zeros(self.weights.shape) for _ in range(n_envs)]
 
-    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: np.ndarray) -> None:
+    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: list) -> None:
         wo = self.wo[p]
         cos_i, cos_o = wi_local[:, 2], wo[:, 2]
         h = wi_local + wo
@@ -301,10 +304,11 @@ class _BakeKernel:
             np.divide(d, g, out=d)
             scale = np.where(valid & (cos_h > 0.0), 1.0 / (4.0 * np.maximum(cos_i * cos_o, _TINY)), 0.0)
             np.multiply(d, scale[:, None], out=basis[:, col:])
-        self.acc += _segment_sum(p, basis[:, :, None] * light_cos[:, None, :], len(self.wo))
+        for acc, lc in zip(self.acc, light_cos):
+            acc += _segment_sum(p, basis[:, :, None] * lc[:, None, :], len(self.wo))
 
-    def finish(self) -> np.ndarray:
-        return np.einsum("pjc,pjc->pc", self.acc, self.weights)
+    def finish(self) -> list:
+        return [np.einsum("pjc,pjc->pc", acc, self.weights) for acc in self.acc]
 
 
 def _kernel(brdf):
@@ -342,25 +346,31 @@ def render_references(
     base_height: int = BASE_HEIGHT,
     cone: float = CONE,
     chunk_points: int = 128,
-) -> list[render_mod.Render]:
+) -> list:
     """:func:`render_reference` of several BRDFs on one set of quadrature nodes; a list of Renders.
 
     The nodes (the adaptive subdivision around each point's mirror direction) depend on the geometry
-    and the levels only, not on the BRDF, so they are built once and every BRDF is summed on them:
-    each result equals that BRDF's own :func:`render_reference`.
+    and the levels only, not on the BRDF or the environment, so they are built once and every BRDF is
+    evaluated once on them: each result equals that BRDF's own :func:`render_reference`. ``env``: one
+    environment (returns a list over ``brdfs``) or a list of them, all of one height (returns, per
+    environment, a list over ``brdfs``): the BRDF values are then shared by the environments too.
     """
-    env = np.asarray(env, dtype=np.float64)
-    if env.ndim != 3 or env.shape[2] != 3 or env.shape[1] != 2 * env.shape[0]:
-        raise ValueError(f"env must be an equirectangular (H, 2H, 3) image, got shape {env.shape}")
+    multi = isinstance(env, (list, tuple))
+    envs = [np.asarray(e, dtype=np.float64) for e in (env if multi else [env])]
+    for e in envs:
+        if e.ndim != 3 or e.shape[2] != 3 or e.shape[1] != 2 * e.shape[0]:
+            raise ValueError(f"env must be an equirectangular (H, 2H, 3) image, got shape {e.shape}")
+    if len({e.shape for e in envs}) != 1:
+        raise ValueError(f"environments rendered together must have one shape, got {[e.shape for e in envs]}")
     _check_levels(finest_height, base_height)
     kernels = [_kernel(b) for b in brdfs]
     camera = render_mod.Camera() if camera is None else camera
     mask, normals, directions = render_mod.trace(camera)
-    background = hdri.sample_bilinear(env, directions)
-    pyramid = _Pyramid(env, base_height)
+    backgrounds = [hdri.sample_bilinear(e, directions) for e in envs]
+    pyramids = [_Pyramid(e, base_height) for e in envs]
     n_all = normals[mask]
     wo_all = -directions[mask]
-    outs = [np.zeros((len(n_all), 3)) for _ in kernels]
+    outs = [[np.zeros((len(n_all), 3)) for _ in kernels] for _ in envs]  # [environment][brdf]
 
     h0 = int(base_height)
     levels = {}
@@ -370,7 +380,7 @@ def render_references(
         height *= 2
     rows0, cols0 = np.divmod(np.arange(h0 * 2 * h0), 2 * h0)
     dirs0 = levels[h0].directions(rows0, cols0)
-    light0 = pyramid.radiance(rows0, cols0, h0) * levels[h0].omega[rows0][:, None]
+    light0 = [pyr.radiance(rows0, cols0, h0) * levels[h0].omega[rows0][:, None] for pyr in pyramids]
     cos_cone0 = math.cos(min(cone * np.pi / h0, np.pi))
 
     for start in range(0, len(n_all), chunk_points):  # a loop over chunks of points, vectorised inside
@@ -382,16 +392,16 @@ def render_references(
         # The mirror direction of the view in the world frame: 2 (wo.n) n - wo.
         mirror = 2.0 * wo_local[:, 2:3] * n - wo
         for k in kernels:
-            k.start(wo_local)
+            k.start(wo_local, len(envs))
 
-        def add_leaves(p, dirs, light):
-            """Add the pairs (points p, world directions dirs) above the horizon to every kernel."""
+        def add_leaves(p, dirs, lights):
+            """Add the pairs (points p, world directions dirs; radiance x solid angle per env) to every kernel."""
             wi_local = np.stack([_dot_rows(t[p], dirs), _dot_rows(b[p], dirs), _dot_rows(n[p], dirs)], axis=1)
             up = wi_local[:, 2] > 0.0
             if not up.all():
-                p, wi_local, light = p[up], wi_local[up], light[up]
+                p, wi_local, lights = p[up], wi_local[up], [light[up] for light in lights]
             if p.size:
-                light_cos = light * wi_local[:, 2:3]
+                light_cos = [light * wi_local[:, 2:3] for light in lights]
                 for k in kernels:
                     k.add(p, wi_local, light_cos)
 
@@ -401,7 +411,7 @@ def render_references(
         if finest_height == h0:
             near[:] = False
         leaf_p, leaf_e = np.nonzero(~near & up0)  # row-major: sorted by point
-        add_leaves(leaf_p, dirs0[leaf_e], light0[leaf_e])
+        add_leaves(leaf_p, dirs0[leaf_e], [light[leaf_e] for light in light0])
         p, e = np.nonzero(near)
         rows, cols = rows0[e], cols0[e]
         height = h0
@@ -418,19 +428,24 @@ def render_references(
                 leaf = ~near
             else:
                 near, leaf = None, slice(None)
-            light = pyramid.radiance(rows[leaf], cols[leaf], height) * level.omega[rows[leaf]][:, None]
-            add_leaves(p[leaf], dirs[leaf], light)
+            omega = level.omega[rows[leaf]][:, None]
+            lights = [pyr.radiance(rows[leaf], cols[leaf], height) * omega for pyr in pyramids]
+            add_leaves(p[leaf], dirs[leaf], lights)
             if near is None:
                 break
             p, rows, cols = p[near], rows[near], cols[near]
-        for k, out in zip(kernels, outs):
-            out[start : start + size] = k.finish()
-    renders = []
-    for out in outs:
-        image = background.copy()
-        image[mask] = out
-        renders.append(render_mod.Render(image.astype(np.float32), mask, normals))
-    return renders
+        for j, k in enumerate(kernels):
+            for e, value in enumerate(k.finish()):
+                outs[e][j][start : start + size] = value
+    per_env = []
+    for background, env_outs in zip(backgrounds, outs):
+        renders = []
+        for out in env_outs:
+            image = background.copy()
+            image[mask] = out
+            renders.append(render_mod.Render(image.astype(np.float32), mask, normals))
+        per_env.append(renders)
+    return per_env if multi else per_env[0]
 
 
 def render_reference(
@@ -960,19 +975,25 @@ def validate(
 
     # 3. References (numpy): the tabulated BRDF and the bake on one set of nodes, one process per core.
     ref_start = time.perf_counter()
-    tasks = [(h, i) for h in hdri_paths for i in range(len(cases))]
     envs = {h: hdri.read_exr(path) for h, path in hdri_paths.items()}
+    # HDRIs of one size share the BRDF values: one task per material and group of such HDRIs.
+    groups = {}
+    for h, e in envs.items():
+        groups.setdefault(e.shape, []).append(h)
+    tasks = [(tuple(g), i) for g in groups.values() for i in range(len(cases))]
     mask, normals, _ = render_mod.trace(camera)
     refs, reference_cpu = {}, 0.0
     cost = {c.name: _reference_cost(heights[c.name]) for c in cases}
     progress.begin("references", len(tasks), sum(cost[cases[i].name] for _, i in tasks))
-    for (h, i), images, cpu in _reference_results(cases, envs, camera, heights, tasks, reference_workers):
+    for (group, i), images, cpu in _reference_results(cases, envs, camera, heights, tasks, reference_workers):
         name = cases[i].name
-        refs[h, name] = tuple(render_mod.Render(img, mask, normals) for img in images)
+        for h, pair in zip(group, images):
+            refs[h, name] = tuple(render_mod.Render(img, mask, normals) for img in pair)
+            (out / "reference" / h).mkdir(parents=True, exist_ok=True)
+            hdri.write_exr(out / "reference" / h / f"{_safe(name)}.exr", pair[0])
         reference_cpu += cpu
-        (out / "reference" / h).mkdir(parents=True, exist_ok=True)
-        hdri.write_exr(out / "reference" / h / f"{_safe(name)}.exr", images[0])
-        progress.step("references", f"{h}/{name} (H {heights[name]}, {cpu:.1f} CPU s)", weight=cost[name])
+        progress.step("references", f"{name} under {', '.join(group)} (H {heights[name]}, {cpu:.1f} CPU s)",
+                      weight=cost[name])
     timings["reference_seconds"] = round(time.perf_counter() - ref_start, 1)
     timings["reference_cpu_seconds"] = round(reference_cpu, 1)
     timings["reference_workers"] = _workers(reference_workers, len(tasks))
@@ -1200,18 +1221,22 @@ _WORKER_STATE: dict = {}
 
 
 def _reference_task(task):
-    """One (HDRI, material) of the references: both images (float32) and this process's CPU seconds."""
+    """One material's references under a group of HDRIs of one size.
+
+    Returns ``(task, images, CPU seconds of this process)``: per HDRI of the group, the (reference, bake)
+    float32 images.
+    """
     s = _WORKER_STATE
-    h, i = task
+    group, i = task
     case = s["cases"][i]
     t0 = time.process_time()
-    renders = render_references([case.brdf, case.bake.evaluate], s["envs"][h], s["camera"],
+    per_env = render_references([case.brdf, case.bake.evaluate], [s["envs"][h] for h in group], s["camera"],
                                 finest_height=s["heights"][case.name])
-    return task, tuple(r.image for r in renders), time.process_time() - t0
+    return task, tuple(tuple(r.image for r in renders) for renders in per_env), time.process_time() - t0
 
 
 def _reference_results(cases, envs, camera, heights, tasks, workers):
-    """Yield ``((hdri, case index), (reference image, bake image), CPU seconds)`` for every task.
+    """Yield ``((hdris, case index), per HDRI (reference image, bake image), CPU seconds)`` for every task.
 
     With more than one worker and the ``fork`` start method (Linux), in a process pool whose workers
     inherit the cases (MERL tables are not re-sent); otherwise in this process. The results do not

@@ -404,13 +404,19 @@ def test_reference_results_in_a_pool_equal_those_in_process(analytic_cases, env)
     """Two worker processes give the images one process gives (same code; 1e-6: float32 output)."""
     cases = analytic_cases[:2]
     heights = {c.name: 64 for c in cases}
-    tasks = [("sky", 0), ("sky", 1)]
-    serial = {t: imgs for t, imgs, _ in v._reference_results(cases, {"sky": env}, SMALL, heights, tasks, 1)}
-    pooled = {t: imgs for t, imgs, _ in v._reference_results(cases, {"sky": env}, SMALL, heights, tasks, 2)}
+    envs = {"sky": env, "dim": 0.5 * env[:, ::-1]}
+    tasks = [(("sky", "dim"), 0), (("sky", "dim"), 1)]
+    serial = {t: imgs for t, imgs, _ in v._reference_results(cases, envs, SMALL, heights, tasks, 1)}
+    pooled = {t: imgs for t, imgs, _ in v._reference_results(cases, envs, SMALL, heights, tasks, 2)}
     assert set(pooled) == set(tasks) and not v._WORKER_STATE
     for t in tasks:
-        for a, b in zip(serial[t], pooled[t]):
-            np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-7)
+        for per_serial, per_pooled in zip(serial[t], pooled[t]):
+            for a, b in zip(per_serial, per_pooled):
+                np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-7)
+    # Each HDRI of a group gets what rendering it alone gives (the BRDF values are shared, not the light).
+    alone = v.render_references([cases[1].brdf, cases[1].bake.evaluate], envs["dim"], SMALL, finest_height=64)
+    for a, b in zip(alone, pooled[tasks[1]][1]):
+        np.testing.assert_allclose(b, a.image, rtol=1e-6, atol=1e-7)
 
 
 def test_progress_lines_carry_an_eta():
