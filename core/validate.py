@@ -47,7 +47,7 @@ check) on them; the bake's sum uses that its weights depend on the view only (:c
 weights and the view's Smith Lambda once per point, the lobes of all pairs in one broadcast, lobes of
 zero weight skipped), and the MERL lookup computes the Rusinkiewicz angles from dot products
 (:class:`.render.MerlBRDF`). The images are those of one BRDF at a time to float32 rounding
-(``benchmarks/bench_reference.py`` prints old and new side by side: 1.5-2.1 times less CPU, max
+(``benchmarks/bench_reference.py`` prints old and new side by side: 2.5 times less CPU, max
 difference 0). :func:`validate` computes the references in one process per core while Cycles renders
 in its subprocess, and logs progress lines with ETAs.
 
