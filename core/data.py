@@ -35,7 +35,7 @@ from collections.abc import Callable, Iterable, Mapping
 from functools import lru_cache
 from pathlib import Path, PurePosixPath
 
-from .artifact import ArtifactError
+from .artifact import ArtifactError, write_text_atomic
 from .errors import CoreError
 
 __all__ = [
@@ -62,6 +62,10 @@ FETCH_COMMAND = "python -m core fetch-data"
 MANIFEST_PATH = Path(__file__).with_name("data_manifest.json")
 MANIFEST_KIND = "perceptual-materials/upstream-manifest"
 MANIFEST_FORMAT_VERSION = 1
+# Written into a dataset folder of the cache once every file matched the manifest: each file's size and
+# modification time then, so each later use checks the files with one stat each instead of hashing them.
+STAMP_NAME = ".verified.json"
+STAMP_KIND = "perceptual-materials/upstream-verified"
 
 # Limits against a hostile or broken server: the real datasets are a few MB each.
 DEFAULT_MAX_BYTES = 64 * 1024 * 1024
@@ -223,17 +227,102 @@ def resolve_data_dir(
         missing = {n: m for n in names if (m := missing_files(root, n, manifest=man))}
         if missing:
             raise DataNotFoundError(_not_found_message(missing, root, man, from_env=True), missing)
+        # The user's own folder (maybe read-only) gets no stamp; one stat per file still finds truncation.
+        damaged = {n: p for n in names if (p := _size_problems(root, n, man))}
+        if damaged:
+            raise DataNotFoundError(_damaged_message(damaged, root, from_env=True), damaged)
         return root
 
     root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     missing = {n: m for n in names if (m := missing_files(root, n, manifest=man))}
-    if missing and allow_download:
-        for name in missing:
+    damaged = {n: p for n in names if n not in missing and (p := _cache_problems(root, n, man))}
+    if (missing or damaged) and allow_download:
+        for name in (*missing, *damaged):
             fetch(name, root, progress=progress, cancel=cancel, base_urls=base_urls, manifest=man)
         missing = {n: m for n in names if (m := missing_files(root, n, manifest=man))}
+        damaged = {n: p for n in names if n not in missing and (p := _cache_problems(root, n, man))}
     if missing:
         raise DataNotFoundError(_not_found_message(missing, root, man, from_env=False), missing)
+    if damaged:
+        raise DataNotFoundError(_damaged_message(damaged, root, from_env=False), damaged)
     return root
+
+
+def _size_problems(root: Path, dataset: str, manifest: Mapping) -> list[str]:
+    """Listed files of ``root/<dataset>/`` whose size differs from the manifest's (one stat each)."""
+    folder = root / dataset
+    problems = []
+    for rel, f in sorted(_dataset(manifest, dataset)["files"].items()):
+        path = folder / rel
+        if path.is_file() and (size := path.stat().st_size) != f["size"]:
+            problems.append(f"{path}: size {size} bytes, expected {f['size']}")
+    return problems
+
+
+def _file_state(path: Path) -> list[int]:
+    st = path.stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
+def _write_stamp(folder: Path, ds: Mapping) -> None:
+    """Record the size and modification time of every listed file present in ``folder`` (just verified)."""
+    files = {rel: _file_state(folder / rel) for rel in sorted(ds["files"]) if (folder / rel).is_file()}
+    write_text_atomic(folder / STAMP_NAME, json.dumps({"kind": STAMP_KIND, "files": files}, sort_keys=True))
+
+
+def _read_stamp(folder: Path) -> dict | None:
+    path = folder / STAMP_NAME
+    if not path.is_file() or path.stat().st_size > 1 << 20:
+        return None
+    try:
+        stamp = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    if not isinstance(stamp, dict) or stamp.get("kind") != STAMP_KIND or not isinstance(stamp.get("files"), dict):
+        return None
+    return stamp["files"]
+
+
+def _cache_problems(root: Path, dataset: str, manifest: Mapping) -> list[str]:
+    """Problems of the cached ``root/<dataset>/``, cheaply: sizes against the manifest, times against the stamp.
+
+    A file whose size and modification time are those recorded when it was verified is taken as verified;
+    a file changed since (or a folder without a stamp, e.g. filled by hand) is hashed, and the stamp is
+    renewed when every hash matches. So a truncated or altered file is found on each use for one stat per
+    file, and hashing happens only for what changed.
+    """
+    ds = _dataset(manifest, dataset)
+    folder = root / dataset
+    problems = _size_problems(root, dataset, manifest)
+    if problems:
+        return problems
+    stamp = _read_stamp(folder) or {}
+    changed = [rel for rel in sorted(ds["files"])
+               if (folder / rel).is_file() and stamp.get(rel) != _file_state(folder / rel)]
+    if not changed:
+        return []
+    for rel in changed:
+        got = _sha256(folder / rel)
+        if got != ds["files"][rel]["sha256"]:
+            problems.append(f"{folder / rel}: checksum mismatch (expected sha256 {ds['files'][rel]['sha256']}, "
+                            f"got {got})")
+    if not problems:
+        try:
+            _write_stamp(folder, ds)
+        except OSError:
+            pass  # a read-only cache still works; it is hashed again next time
+    return problems
+
+
+def _damaged_message(damaged: Mapping[str, list[str]], root: Path, *, from_env: bool) -> str:
+    first = next(iter(damaged.values()))
+    n = sum(len(p) for p in damaged.values())
+    more = f" (and {n - 1} more)" if n > 1 else ""
+    which = next(iter(damaged)) if len(damaged) == 1 else "all"
+    fix = f"{FETCH_COMMAND} --dataset {which}" + (f" --dest {root}" if from_env or root != default_cache_dir() else "")
+    where = f"{ENV_VAR}={root}" if from_env else str(root)
+    return (f"Upstream data in {where} is damaged: {first[0]}{more}; the file was truncated or altered since it "
+            f"was verified. Replace it with a verified copy: {fix}")
 
 
 def _not_found_message(missing: Mapping[str, list[str]], root: Path, manifest: Mapping, *, from_env: bool) -> str:
@@ -494,6 +583,7 @@ def fetch(
     # A fresh opener picks up the current proxy settings from the environment.
     opener = urllib.request.build_opener()
     work = Path(tempfile.mkdtemp(prefix=f".{dataset}.partial-", dir=dest_root))
+    keep_work = False
     try:
         stage = work / dataset
         stage.mkdir()
@@ -502,13 +592,45 @@ def fetch(
         else:
             _fetch_files(ds, dataset, url, stage, meter, opener, timeout)
         meter.check_cancel()
+        _write_stamp(stage, ds)
         final = dest_root / dataset
-        if final.exists():
-            os.replace(final, work / "previous")
-        os.replace(stage, final)
+        try:
+            _swap_in(stage, final, work / "previous", dataset)
+        except _SwapFailed as exc:
+            keep_work = True  # it holds the previous verified copy
+            raise DownloadError(str(exc)) from exc
         return final
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        if not keep_work:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+class _SwapFailed(Exception):
+    """Neither the new copy could be put in place nor the previous one restored; it is kept aside."""
+
+
+def _swap_in(stage: Path, final: Path, aside: Path, dataset: str) -> None:
+    """Replace ``final`` by ``stage``: move the previous copy to ``aside``, move the new one in, and on any
+    failure of that second move put the previous copy back.
+
+    A previous verified copy is never lost: if restoring it fails too, :class:`_SwapFailed` says where it
+    is (``aside`` stays, the caller keeps its folder).
+    """
+    had_previous = final.exists() or final.is_symlink()
+    if had_previous:
+        os.replace(final, aside)
+    try:
+        os.replace(stage, final)
+    except BaseException as exc:
+        if had_previous:
+            try:
+                os.replace(aside, final)
+            except OSError as restore_exc:
+                raise _SwapFailed(
+                    f"{dataset}: could not put the new copy in place ({exc}) nor restore the previous one "
+                    f"({restore_exc}); the previous copy is kept in {aside}: move it back to {final}"
+                ) from exc
+        raise
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -569,6 +691,10 @@ def run_fetch_data(args: argparse.Namespace) -> int:
         try:
             problems = verify(dest, name)
             if not problems:
+                try:
+                    _write_stamp(dest / name, load_manifest()["datasets"][name])
+                except OSError:
+                    pass  # e.g. a read-only folder: still verified, only not stamped
                 print(f"{name}: present and verified in {dest / name}", file=sys.stderr)
                 continue
             if args.verify:

@@ -159,7 +159,8 @@ def test_fetch_zip_dataset_locates_members_by_name_and_verifies(fake):
     assert (folder / "a.h5").read_bytes() == MERL["a.h5"]
     assert (folder / "a.json").read_bytes() == MERL["a.json"]
     assert not (folder / "LICENSE").exists()  # optional and not in the zip
-    assert sorted(p.name for p in folder.rglob("*")) == ["a.h5", "a.json"]  # README and folders not extracted
+    # README and folders not extracted; the stamp records the verified files' sizes and times.
+    assert sorted(p.name for p in folder.rglob("*")) == [data.STAMP_NAME, "a.h5", "a.json"]
     assert sorted(p.name for p in fake.dest.iterdir()) == ["merl_nbrdf"]  # no temporary folder or zip left
     assert data.verify(fake.dest, "merl_nbrdf", manifest=fake.manifest) == []
 
@@ -224,6 +225,102 @@ def test_failed_fetch_keeps_the_previous_copy(fake):
         _fetch(fake, "serrano2016")
     assert data.verify(fake.dest, "serrano2016", manifest=fake.manifest) == []
     assert sorted(p.name for p in fake.dest.iterdir()) == ["serrano2016"]
+
+
+def _failing_replace(monkeypatch, fail_on: set[int]):
+    """Make the n-th calls (1-based) of ``os.replace`` inside core.data raise, as a full or racing disk would."""
+    real, calls = os.replace, []
+
+    def replace(src, dst):
+        calls.append((Path(src), Path(dst)))
+        if len(calls) in fail_on:
+            raise PermissionError(13, "Permission denied", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(data.os, "replace", replace)
+    return calls
+
+
+def test_failed_swap_restores_the_previous_copy(fake, monkeypatch):
+    _fetch(fake, "serrano2016")
+    previous = (fake.dest / "serrano2016" / "names.txt").read_bytes()
+    # Call 1 writes the new copy's stamp (atomic write), 2 moves the old copy aside, 3 moves the new one in.
+    calls = _failing_replace(monkeypatch, {3})
+    with pytest.raises(PermissionError):
+        _fetch(fake, "serrano2016")
+    assert calls[2][1] == fake.dest / "serrano2016", calls  # the failing call was the move into place
+    monkeypatch.undo()
+    assert data.verify(fake.dest, "serrano2016", manifest=fake.manifest) == []
+    assert (fake.dest / "serrano2016" / "names.txt").read_bytes() == previous
+    assert sorted(p.name for p in fake.dest.iterdir()) == ["serrano2016"]
+
+
+def test_failed_swap_and_restore_keeps_the_previous_copy_aside(fake, monkeypatch):
+    _fetch(fake, "serrano2016")
+    _failing_replace(monkeypatch, {3, 4})  # the move in and the move back both fail
+    with pytest.raises(DownloadError, match="previous copy is kept in") as err:
+        _fetch(fake, "serrano2016")
+    monkeypatch.undo()
+    aside = Path(str(err.value).split("kept in ")[1].split(": move it back")[0])
+    assert aside.parent.parent == fake.dest and aside.is_dir()
+    assert data.verify(aside.parent, aside.name, manifest={**fake.manifest, "datasets": {
+        aside.name: fake.manifest["datasets"]["serrano2016"]}}) == []
+
+
+def _cached(fake, tmp_path):
+    cache = tmp_path / "cache"
+    data.resolve_data_dir(("serrano2016",), allow_download=True, cache_dir=cache, manifest=fake.manifest,
+                          base_urls=fake.base_urls)
+    return cache
+
+
+def test_truncated_cached_file_is_found_on_resolve(fake, tmp_path):
+    cache = _cached(fake, tmp_path)
+    path = cache / "serrano2016" / "surveys" / "s1.json"
+    path.write_bytes(path.read_bytes()[:-10])
+    with pytest.raises(DataNotFoundError, match=r"is damaged: .*s1\.json: size \d+ bytes, expected") as err:
+        data.resolve_data_dir(("serrano2016",), cache_dir=cache, manifest=fake.manifest)
+    assert f"{data.FETCH_COMMAND} --dataset serrano2016 --dest {cache}" in str(err.value)
+    assert "\n" not in str(err.value)
+    # With the download allowed, the damaged dataset is replaced by a verified copy.
+    data.resolve_data_dir(("serrano2016",), allow_download=True, cache_dir=cache, manifest=fake.manifest,
+                          base_urls=fake.base_urls)
+    assert data.verify(cache, "serrano2016", manifest=fake.manifest) == []
+
+
+def test_altered_cached_file_of_the_same_size_is_found(fake, tmp_path):
+    cache = _cached(fake, tmp_path)
+    path = cache / "serrano2016" / "names.txt"
+    st = path.stat()
+    path.write_bytes(path.read_bytes().replace(b"001", b"002"))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a write moves the time; make sure it did
+    with pytest.raises(DataNotFoundError, match=r"names\.txt: checksum mismatch"):
+        data.resolve_data_dir(("serrano2016",), cache_dir=cache, manifest=fake.manifest)
+
+
+def test_verified_cache_is_checked_by_stat_and_rehashes_only_what_changed(fake, tmp_path, monkeypatch):
+    cache = _cached(fake, tmp_path)
+    hashed = []
+    real = data._sha256
+    monkeypatch.setattr(data, "_sha256", lambda path: hashed.append(Path(path).name) or real(path))
+    assert data.resolve_data_dir(("serrano2016",), cache_dir=cache, manifest=fake.manifest) == cache
+    assert hashed == []  # the stamp stands for the hashes
+    path = cache / "serrano2016" / "attributes.txt"
+    os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 5_000_000))  # touched, same bytes
+    data.resolve_data_dir(("serrano2016",), cache_dir=cache, manifest=fake.manifest)
+    assert hashed == ["attributes.txt"]
+    data.resolve_data_dir(("serrano2016",), cache_dir=cache, manifest=fake.manifest)
+    assert hashed == ["attributes.txt"]  # the stamp was renewed
+
+
+def test_truncated_file_in_the_env_folder_is_found(fake, tmp_path, monkeypatch):
+    env_root = tmp_path / "env"
+    _fill(env_root, fake.manifest, "merl_nbrdf")
+    (env_root / "merl_nbrdf" / "a.h5").write_bytes(MERL["a.h5"][:1000])
+    monkeypatch.setenv(data.ENV_VAR, str(env_root))
+    with pytest.raises(DataNotFoundError, match=rf"{data.ENV_VAR}=.* is damaged: .*a\.h5: size 1000 bytes"):
+        data.resolve_data_dir(manifest=fake.manifest)
+    assert not (env_root / "merl_nbrdf" / data.STAMP_NAME).exists()  # the user's folder is never written
 
 
 def test_missing_required_file_is_an_error(fake):
