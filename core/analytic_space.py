@@ -732,16 +732,23 @@ def format_table(result: AnalyticFunctionals) -> str:
 
 def cmd_analytic_functionals(args) -> int:
     """``analytic-functionals``: fit, train, print the CV table, save the artefact; exit code."""
-    from .cli import CliError, _data_dir, _load_space
+    from .cli import CliError, _data_dir, _load_space, in_range, not_an_input, not_inside, writable_output
 
     log = (lambda message: print(message, file=sys.stderr, flush=True))
+    in_range(args.cells, "--cells", 1, integer=True)
+    if args.out:
+        writable_output(args.out, "--out")
+        not_an_input(args.out, (args.basis, args.library_space), "--out")
     if args.library_space:
         space = _load_space(args.library_space)
         if not hasattr(space, "library_coefficients"):
             raise CliError(f"{args.library_space} is a PC basis; --library-space needs a control space")
         result = build_from_space(space, n_cells=args.cells, log=log)
     else:
-        root = _data_dir(args, ("serrano2016",) if args.basis else ("merl_nbrdf", "serrano2016"))
+        datasets = ("serrano2016",) if args.basis else ("merl_nbrdf", "serrano2016")
+        root = _data_dir(args, datasets)
+        if args.out:
+            not_inside(args.out, [root / name for name in datasets], "--out")
         basis = None
         if args.basis:
             loaded = _load_space(args.basis)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -15,7 +16,33 @@ from . import report as analysis_report  # cmd_edit has a local named report
 
 from .errors import CoreError
 from .errors import UsageError as CliError  # the name the sub-commands raise
+from . import limits
 
+
+# -- checks every command runs before its work ----------------------------------------------------
+# The path checks live in core/outputs.py (stdlib only, so fetch-data uses them too); re-exported here.
+from .outputs import not_an_input, not_inside, writable_output  # noqa: E402,F401
+
+
+def in_range(value, option: str, low=None, high=None, *, integer: bool = False):
+    """``value`` if it is a finite number within ``[low, high]`` (either bound may be None); else CliError."""
+    import math
+
+    if value is None:
+        return None
+    ok = math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
+    if not ok:
+        fmt = "{:d}" if integer else "{:g}"
+        lo, hi = (None if v is None else fmt.format(v) for v in (low, high))
+        bounds = (f"between {lo} and {hi}" if lo is not None and hi is not None
+                  else f"at least {lo}" if lo is not None else f"at most {hi}")
+        kind = "an integer" if integer else "a number"
+        raise CliError(f"{option} {value!r}: must be {kind} {bounds}")
+    return value
+
+
+def _one_line(message: str) -> str:
+    return " ".join(str(message).split())
 
 
 def _data_dir(args, datasets) -> Path:
@@ -24,7 +51,9 @@ def _data_dir(args, datasets) -> Path:
             datasets, allow_download=args.download, progress=data.TerminalProgress() if args.download else None
         )
     except data.DataNotFoundError as exc:
-        raise CliError(str(exc)) from exc
+        raise CliError(_one_line(exc)) from exc
+
+
 
 
 def _add_data_options(parser):
@@ -39,11 +68,18 @@ def _stderr_progress(done, total, label):
     print(f"\r  [{done:3d}/{total}] {label:<32}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
 
+# The basis is fitted to the 100 neural MERL reconstructions; more components than materials say nothing.
+MAX_COMPONENTS = 100
+
+
 # -- build-basis --------------------------------------------------------------------------------
 def cmd_build_basis(args) -> int:
     from .basis import build_from_nbrdf
 
+    writable_output(args.out, "--out")
+    in_range(args.components, "--components", 1, MAX_COMPONENTS, integer=True)
     root = _data_dir(args, ("merl_nbrdf",))
+    not_inside(args.out, [root / "merl_nbrdf"], "--out")
     print(f"building a {args.components}-component basis from {root / 'merl_nbrdf'}", file=sys.stderr)
     space = build_from_nbrdf(root / "merl_nbrdf", n_components=args.components, progress=_stderr_progress)
     space.save(args.out)
@@ -60,6 +96,15 @@ def _load_space(path):
     from .controlspace import ControlSpace
     from .pcaspace import PCSpace
 
+    path = Path(path)
+    # Before any open: a FIFO would block the read forever, and a folder is not "no such file".
+    if path.is_dir():
+        raise CliError(f"{path}: is a folder, not a basis or control space (.npz)")
+    if path.exists() and not path.is_file():
+        raise CliError(f"{path}: is not a regular file (a FIFO or device?); pass a basis or control space (.npz)")
+    if not path.exists():
+        raise CliError(f"{path}: no such file; pass a basis (build-basis) or a control space (build-space, "
+                       "build-default)")
     try:
         return ControlSpace.load(path) if peek_kind(path) == SPACE_KIND else PCSpace.load(path)
     except ArtifactError as exc:
@@ -76,6 +121,13 @@ def project_file(space, path: Path) -> np.ndarray:
     from .grid import merl_grid
 
     suffix = path.suffix.lower()
+    if suffix in (".binary", ".h5"):
+        if path.is_dir():
+            raise CliError(f"{path}: is a folder, not a {suffix} file")
+        if path.exists() and not path.is_file():
+            raise CliError(f"{path}: is not a regular file (a FIFO or device?); pass a {suffix} file")
+        if not path.exists():
+            raise CliError(f"{path}: no such file")
     try:
         if suffix == ".binary":
             table = merl.read_binary(path)
@@ -84,10 +136,16 @@ def project_file(space, path: Path) -> np.ndarray:
             return space.project(values, known=known)
         if suffix == ".h5":
             g = merl_grid()
-            values = nbrdf.load(path).evaluate_half_diff(g.half[space.cells_], g.diff[space.cells_])
+            try:
+                model = nbrdf.load(path)
+            except (KeyError, RuntimeError) as exc:  # h5py's answers to a valid HDF5 file of another layout
+                raise CliError(f"{path}: not a neural BRDF .h5 file, or a damaged one ({exc})") from exc
+            values = model.evaluate_half_diff(g.half[space.cells_], g.diff[space.cells_])
             return space.project(values)
+    except CoreError:
+        raise
     except (OSError, ValueError) as exc:
-        raise CliError(str(exc)) from exc
+        raise CliError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from exc
     raise CliError(f"{path}: unsupported file type {suffix!r}; expected a MERL .binary or a neural .h5 file")
 
 
@@ -120,7 +178,9 @@ def cmd_project(args) -> int:
 def cmd_build_space(args) -> int:
     from .spaces import build_human_space
 
+    writable_output(args.out, "--out")
     root = _data_dir(args, ("merl_nbrdf", "serrano2016"))
+    not_inside(args.out, [root / "merl_nbrdf", root / "serrano2016"], "--out")
     space = build_human_space(root, log=lambda message: print(message, file=sys.stderr, flush=True))
     space.save(args.out)
     print(f"wrote {args.out}: {space.label}", file=sys.stderr)
@@ -132,6 +192,7 @@ def cmd_build_space(args) -> int:
 def cmd_build_default(args) -> int:
     from .spaces import build_default_space
 
+    writable_output(args.out, "--out")
     space = build_default_space(log=lambda message: print(message, file=sys.stderr, flush=True))
     space.save(args.out)
     print(f"wrote {args.out}: {space.label}", file=sys.stderr)
@@ -156,17 +217,30 @@ def cmd_info(args) -> int:
     return 0
 
 
-def _parse_assignments(items, option, default=None) -> dict[str, float]:
+def _parse_assignments(items, option, default=None, low=None, high=None, meaning="") -> dict[str, float]:
+    """``NAME=VALUE`` items as {name: value}; each value finite and within ``[low, high]`` (None: unbounded)."""
     values = {}
     for item in items or ():
         name, sep, value = item.partition("=")
         if not sep and default is None:
             raise CliError(f"{option} {item!r}: expected NAME=VALUE, e.g. {option} metallic=0.8")
         try:
-            values[name.strip()] = float(value) if sep else default
+            number = float(value) if sep else default
         except ValueError:
             raise CliError(f"{option} {item!r}: {value!r} is not a number") from None
+        if not np.isfinite(number) or (low is not None and number < low) or (high is not None and number > high):
+            bounds = f"in [{low:g}, {high:g}]" if high is not None else f"a number >= {low:g}"
+            raise CliError(f"{option} {item!r}: the value must be {bounds}{meaning}")
+        values[name.strip()] = number
     return values
+
+
+def _check_colour_options(args) -> None:
+    """The colour controls within the add-on's slider ranges (core/limits.py), before any work."""
+    for option, value, (low, high) in (("--hue", args.hue, limits.HUE_SHIFT_DEG),
+                                       ("--saturation", args.saturation, limits.SATURATION),
+                                       ("--lightness", args.lightness, limits.LIGHTNESS)):
+        in_range(value, option, low, high)
 
 
 def cmd_edit(args) -> int:
@@ -174,6 +248,16 @@ def cmd_edit(args) -> int:
     from .controlspace import ControlSpace, coordinates
     from .editing import edit, reconstruct
 
+    _check_colour_options(args)
+    targets = _parse_assignments(args.set, "--set", low=0.0, high=1.0, meaning=" (the sliders' scale)")
+    hold = _parse_assignments(args.hold, "--hold", default=1.0, low=0.0,
+                              meaning=" (a finite weight; 1 is as strong as a target)")
+    if hold and not targets:
+        raise CliError("--hold keeps attributes near their values while --set moves others; "
+                       "give --set ATTR=VALUE too (colour options alone change no attribute to hold)")
+    if args.export:
+        writable_output(args.export, "--export")
+        not_an_input(args.export, (args.space, args.file), "--export")
     space = _load_space(args.space)
     if not isinstance(space, ControlSpace):
         raise CliError(f"{args.space} is a PC basis; editing needs a control space (`python -m core build-space`)")
@@ -186,8 +270,6 @@ def cmd_edit(args) -> int:
     else:
         coefficients = project_file(space.basis, Path(args.file))
         source = Path(args.file).stem
-    targets = _parse_assignments(args.set, "--set")
-    hold = _parse_assignments(args.hold, "--hold", default=1.0)
     unknown = sorted((set(targets) | set(hold)) - set(space.attributes))
     if unknown:
         raise CliError(f"unknown attribute(s) {', '.join(unknown)}; known: {', '.join(space.attributes)}")
@@ -362,12 +444,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_error_line(exc: OSError) -> str:
+    """One line naming the file and the system's reason, e.g. ``out.npz: No space left on device``."""
+    reason = exc.strerror or str(exc)
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {reason}" if names else reason
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at devnull, so the interpreter's final flush cannot raise on a closed pipe again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv=None) -> int:
+    """Run ``python -m core``; every failure a user can cause ends in one ``error:`` line and exit 1.
+
+    A last-resort net under the sub-commands' own checks: :class:`CoreError` prints its message,
+    ``OSError`` names the file and the reason, ``MemoryError`` says so; Ctrl-C exits with 130 and a
+    closed pipe (``| head``) with 141, as a shell's SIGPIPE would, silently. Other exceptions are bugs
+    and keep their traceback.
+    """
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        try:
+            return args.func(args)
+        finally:
+            # Flush here, inside the net: a closed pipe then raises now, not at interpreter exit.
+            sys.stdout.flush()
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 141
     except CoreError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    except MemoryError:
+        print("error: out of memory; the input is larger than this machine can hold (check its size), "
+              "or close other programs and retry", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"error: {_os_error_line(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -577,11 +577,27 @@ def fetch(
     if urllib.parse.urlsplit(url).scheme not in ("http", "https"):
         raise DownloadError(f"{dataset}: refusing URL {url!r}; only http and https are used")
     dest_root = Path(dest_root)
+    # Folders this call creates, outermost first: a failed fetch removes them again (if still empty).
+    created = [p for p in (dest_root, *dest_root.parents) if not p.exists()][::-1]
     dest_root.mkdir(parents=True, exist_ok=True)
     total = sum(f["size"] for f in ds["files"].values()) if ds["kind"] == "files" else None
     meter = _Meter(dataset, total, max_bytes, progress, cancel)
     # A fresh opener picks up the current proxy settings from the environment.
     opener = urllib.request.build_opener()
+    try:
+        return _fetch_into(ds, dataset, url, dest_root, meter, opener, timeout, max_bytes)
+    except BaseException:
+        for folder in reversed(created):
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _fetch_into(ds: Mapping, dataset: str, url: str, dest_root: Path, meter: _Meter, opener, timeout: float,
+                max_bytes: int) -> Path:
+    """The body of :func:`fetch` once ``dest_root`` exists: stage, verify, stamp and swap in."""
     work = Path(tempfile.mkdtemp(prefix=f".{dataset}.partial-", dir=dest_root))
     keep_work = False
     try:
@@ -682,6 +698,14 @@ def run_fetch_data(args: argparse.Namespace) -> int:
     """
     names = DATASETS if args.dataset == "all" else (args.dataset,)
     dest = Path(args.dest).expanduser() if args.dest else default_cache_dir()
+    if not args.verify:
+        from .outputs import writable_output  # before any download: the folder must be able to take it
+
+        try:
+            writable_output(dest, "--dest", folder=True)
+        except CoreError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     env = os.environ.get(ENV_VAR, "")
     if env and Path(env).expanduser().resolve() != dest.resolve() and not args.verify:
         print(f"note: {ENV_VAR}={env} is set, so the project reads data from there, not from {dest}",

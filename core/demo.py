@@ -319,6 +319,11 @@ def _floats(a) -> list[float]:
 
 def cmd_demo(args) -> int:
     """Run the demo for parsed ``args`` (``out``, ``seed``, ``quick``); print where the files are; exit code."""
+    from .cli import in_range, writable_output
+
+    writable_output(args.out, "--out", folder=True)
+    # numpy's generators take seeds in [0, 2**128); the CLI keeps to the integers a user types.
+    in_range(args.seed, "--seed", 0, 2**63 - 1, integer=True)
     try:
         summary = run_demo(args.out, seed=args.seed, quick=args.quick)
     except OSError as exc:

@@ -786,14 +786,22 @@ def run_mos(args: argparse.Namespace) -> int:
 
     Prints the counts report to stderr. 0 on success, 1 on any problem (printed as one ``error:`` line).
     """
+    from .outputs import not_an_input, not_inside, writable_output
+    from .errors import CoreError
+
     try:
+        writable_output(args.out, "--out")
+        not_an_input(args.out, (args.names,), "--out")
         survey_dir = args.survey_dir
         if survey_dir is None:
             from .data import resolve_data_dir  # only needed when no folder is named
             survey_dir = resolve_data_dir(("serrano2016",)) / "serrano2016" / "surveys"
+        # Never write over the rating data the command reads: the surveys or the names.txt beside them.
+        not_inside(args.out, [survey_dir], "--out")
+        not_an_input(args.out, (Path(survey_dir) / "names.txt", Path(survey_dir).parent / "names.txt"), "--out")
         table, report = compute_mos(survey_dir, names=args.names)
         write_ratings_csv(args.out, table, layout="long" if args.long else "wide")
-    except (OSError, ValueError) as exc:  # DataNotFoundError is an OSError
+    except (CoreError, OSError, ValueError) as exc:  # DataNotFoundError is an OSError
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     print(report.summary(), file=sys.stderr)

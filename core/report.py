@@ -476,10 +476,13 @@ def _page(space: ControlSpace, figures, missing, fig8) -> str:
 
 def cmd_report(args) -> int:
     """``report``: build the page for a saved space, or for the human-rated space built from the data."""
-    from .cli import CliError, _load_space
+    from .cli import CliError, _load_space, not_an_input, not_inside, writable_output
     from .data import DataNotFoundError, resolve_data_dir
 
     log = (lambda message: print(message, file=sys.stderr, flush=True))
+    writable_output(args.out, "--out", folder=True)
+    if args.space:
+        not_an_input(args.out, (args.space,), "--out")
     root = None
     try:
         root = resolve_data_dir(("serrano2016",) if args.space else ("merl_nbrdf", "serrano2016"),
@@ -487,6 +490,8 @@ def cmd_report(args) -> int:
     except DataNotFoundError as exc:
         if not args.space:
             raise CliError(f"{' '.join(str(exc).split())}; or pass --space SPACE.npz") from None
+    if root is not None:
+        not_inside(args.out, [root / "merl_nbrdf", root / "serrano2016"], "--out")
     if args.space:
         space = _load_space(args.space)
         if not isinstance(space, ControlSpace):

@@ -166,9 +166,7 @@ def _material(space: ControlSpace, name: str) -> tuple[str, np.ndarray]:
 
     path = Path(name)
     if path.suffix.lower() in (".binary", ".h5"):
-        if not path.is_file():
-            raise CliError(f"{path}: no such file")
-        return path.stem, project_file(space.basis, path)
+        return path.stem, project_file(space.basis, path)  # it refuses folders, FIFOs and missing files
     try:
         return name, space.library_coefficients[space.library_index(name)]
     except KeyError as exc:
@@ -187,8 +185,9 @@ def compare(space: ControlSpace, coeff_a, coeff_b) -> dict:
 
 def cmd_similarity(args) -> int:
     """``similarity``: compare two materials, or search the Fig. 13 example; exit code."""
-    from .cli import CliError, _load_space
+    from .cli import CliError, _load_space, in_range
 
+    in_range(args.tolerance, "--tolerance", 0.0, 1.0)
     space = _load_space(args.space)
     if not isinstance(space, ControlSpace):
         raise CliError(f"{args.space} is a PC basis; similarity needs a control space (`python -m core build-space`)")
@@ -234,7 +233,7 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
                    help="search two pairs with nearly equal RMSE but very different --attribute")
     p.add_argument("--attribute", default="bright", help="attribute for --find-example (default bright)")
     p.add_argument("--tolerance", type=float, default=0.01,
-                   help="relative RMSE difference allowed between the pairs (default 0.01)")
+                   help="relative RMSE difference allowed between the pairs, in [0, 1] (default 0.01)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_similarity)
     return p

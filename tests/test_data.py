@@ -146,7 +146,8 @@ def _fetch(fake, dataset, **kw):
 
 
 def _assert_nothing_left(dest: Path):
-    assert list(dest.iterdir()) == [], f"left behind: {sorted(p.name for p in dest.iterdir())}"
+    """A failed fetch leaves no file, and no folder it created (``dest`` did not exist before)."""
+    assert not dest.exists(), f"left behind: {sorted(p.name for p in dest.rglob('*'))}"
 
 
 # ---------------------------------------------------------------------------------------------------------------

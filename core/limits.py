@@ -1,0 +1,16 @@
+"""Ranges of the colour controls, shared by the command line and the add-on's properties.
+
+The add-on's ``hue_shift``, ``saturation`` and ``lightness`` properties (addon/properties.py) carry the
+same bounds as Blender ``min``/``max``; ``python -m core edit`` refuses values outside them, so a value
+the add-on cannot hold (``--lightness 1e39``) never reaches the solve. Each pair is ``(low, high)``,
+both inclusive.
+"""
+
+from __future__ import annotations
+
+#: Hue rotation of every component's chroma vector, in degrees.
+HUE_SHIFT_DEG = (-180.0, 180.0)
+#: Factor on every component's chroma (1 keeps it, 0 greys it out).
+SATURATION = (0.0, 10.0)
+#: Factor on the reflectance at every angle (1 keeps it); above 0, since 0 would be black with no finish.
+LIGHTNESS = (0.05, 20.0)
