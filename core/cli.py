@@ -250,8 +250,8 @@ def cmd_edit(args) -> int:
 
     _check_colour_options(args)
     targets = _parse_assignments(args.set, "--set", low=0.0, high=1.0, meaning=" (the sliders' scale)")
-    hold = _parse_assignments(args.hold, "--hold", default=1.0, low=0.0,
-                              meaning=" (a finite weight; 1 is as strong as a target)")
+    hold = _parse_assignments(args.hold, "--hold", default=1.0, low=limits.HOLD_WEIGHT[0], high=limits.HOLD_WEIGHT[1],
+                              meaning=" (a weight; 1 is as strong as a target)")
     if hold and not targets:
         raise CliError("--hold keeps attributes near their values while --set moves others; "
                        "give --set ATTR=VALUE too (colour options alone change no attribute to hold)")

@@ -320,13 +320,14 @@ def _floats(a) -> list[float]:
 def cmd_demo(args) -> int:
     """Run the demo for parsed ``args`` (``out``, ``seed``, ``quick``); print where the files are; exit code."""
     from .cli import in_range, writable_output
+    from .errors import CoreError
 
-    writable_output(args.out, "--out", folder=True)
-    # numpy's generators take seeds in [0, 2**128); the CLI keeps to the integers a user types.
-    in_range(args.seed, "--seed", 0, 2**63 - 1, integer=True)
     try:
+        writable_output(args.out, "--out", folder=True)
+        # numpy's generators take seeds in [0, 2**128); the CLI keeps to the integers a user types.
+        in_range(args.seed, "--seed", 0, 2**63 - 1, integer=True)
         summary = run_demo(args.out, seed=args.seed, quick=args.quick)
-    except OSError as exc:
+    except (CoreError, OSError) as exc:  # demo.main is an entry point of its own, so it prints the line
         print(f"error: {exc}", file=sys.stderr)
         return 1
     ratio = summary["basis"]["explained_variance_ratio"]

@@ -14,3 +14,7 @@ HUE_SHIFT_DEG = (-180.0, 180.0)
 SATURATION = (0.0, 10.0)
 #: Factor on the reflectance at every angle (1 keeps it); above 0, since 0 would be black with no finish.
 LIGHTNESS = (0.05, 20.0)
+#: Weight of a held attribute's drift in the solve (``edit --hold``), relative to a target's (1). The
+#: add-on has no hold control. 1e6 still solves on the synthetic test space and 1e30 gives NaN (the held
+#: terms swamp the normal matrix), so the command line stops well below, at a thousand.
+HOLD_WEIGHT = (0.0, 1000.0)

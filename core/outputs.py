@@ -30,7 +30,7 @@ def writable_output(path, option: str, *, folder: bool = False) -> Path:
     what = "folder" if folder else "file"
     if path.exists() or path.is_symlink():
         if folder and not path.is_dir():
-            raise CliError(f"{option} {path}: exists and is not a folder; name a folder to write into")
+            raise CliError(f"{option} {path}: exists and is not a directory; name a folder to write into")
         if not folder and path.is_dir():
             raise CliError(f"{option} {path}: is a folder; name the {what} to write, e.g. {path / 'out'}")
         if not folder and not path.is_file():

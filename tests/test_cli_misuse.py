@@ -184,9 +184,9 @@ CASES = [
     ("edit-export-fifo", [*EDIT, "--export", "fifo.binary"], "not a regular file", None),
     ("mos-out-is-folder", ["mos", "serrano/surveys", "--out", "adir"], "is a folder", None),
     ("mos-out-unwritable", ["mos", "serrano/surveys", "--out", "{unwritable}/m.csv"], "cannot write in", None),
-    ("report-out-is-file", ["report", "--space", S, "--out", "afile"], "not a folder", None),
+    ("report-out-is-file", ["report", "--space", S, "--out", "afile"], "not a directory", None),
     ("report-out-unwritable", ["report", "--space", S, "--out", "{unwritable}/rep"], "cannot write in", None),
-    ("demo-out-is-file", ["demo", "--quick", "--out", "afile"], "not a folder", None),
+    ("demo-out-is-file", ["demo", "--quick", "--out", "afile"], "not a directory", None),
     ("demo-out-under-file", ["demo", "--quick", "--out", "afile/sub"], "is a file, not a folder", None),
     ("demo-out-unwritable", ["demo", "--quick", "--out", "{unwritable}/demo"], "cannot write in", None),
     ("analytic-out-is-folder", ["analytic-functionals", "--library-space", S, "--out", "adir"], "is a folder", None),
@@ -195,6 +195,7 @@ CASES = [
     ("fetch-dest-is-file", ["fetch-data", "--dataset", "merl_nbrdf", "--dest", "afile"], "afile", None),
     ("fetch-dest-unwritable", ["fetch-data", "--dataset", "merl_nbrdf", "--dest", "{unwritable}/data"],
      "cannot write in", None),
+    ("fetch-dest-fifo", ["fetch-data", "--dataset", "merl_nbrdf", "--dest", "fifo.npz"], "not a directory", None),
     # --- item 3: offline, no data
     ("build-basis-download-offline", ["build-basis", "--out", "b.npz", "--download"], "cannot reach", None),
     ("build-space-download-offline", ["build-space", "--out", "s.npz", "--download"], "cannot reach", None),
@@ -247,6 +248,7 @@ CASES = [
     ("hold-nan", [*EDIT, "--set", "glossy=0.5", "--hold", "metallic=nan"], "--hold", None),
     ("hold-negative", [*EDIT, "--set", "glossy=0.5", "--hold", "metallic=-1"], "--hold", None),
     ("hold-inf", [*EDIT, "--set", "glossy=0.5", "--hold", "metallic=inf"], "--hold", None),
+    ("hold-huge", [*EDIT, "--set", "glossy=0.5", "--hold", "metallic=1e30"], "--hold", None),
     ("hold-without-set", [*EDIT, "--hold", "metallic"], "give --set", None),
     # --- item 5: the other commands' numbers
     ("components-zero", ["build-basis", "--out", "b.npz", "--components", "0"], "--components", None),
@@ -385,5 +387,5 @@ def test_core_error_spanning_lines_is_printed_as_one(monkeypatch, capsys):
 
 def test_case_count():
     """The table's size, so the closing note's count of cases stays true (update both together)."""
-    assert len(CASES) == len({c[0] for c in CASES}) == 94  # ids unique
+    assert len(CASES) == len({c[0] for c in CASES}) == 96  # ids unique
     assert REAL_PROCESS <= {c[0] for c in CASES}

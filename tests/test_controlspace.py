@@ -149,7 +149,7 @@ def test_cli_info_and_edit(space, space_file, tmp_path, capsys):
     assert darker["colour"]["lightness"] == 0.6 and darker["after"] != darker["after_solve"]
     assert darker["lab"] != report["lab"]
     assert main(["edit", str(space_file), "--material", "m04", "--lightness", "-1"]) == 1
-    assert "lightness must be a positive number" in capsys.readouterr().err
+    assert "--lightness -1.0: must be a number between 0.05 and 20" in capsys.readouterr().err
 
 
 def test_cli_edit_errors(space_file, capsys):
