@@ -389,3 +389,32 @@ def test_case_count():
     """The table's size, so the closing note's count of cases stays true (update both together)."""
     assert len(CASES) == len({c[0] for c in CASES}) == 96  # ids unique
     assert REAL_PROCESS <= {c[0] for c in CASES}
+
+
+def test_outputs_inside_the_data_folders_or_over_inputs_are_refused(tmp_path):
+    """The path checks the build commands run once they know the data root (no real data needed)."""
+    from core.errors import UsageError
+    from core.outputs import not_an_input, not_inside, writable_output
+
+    data = tmp_path / "upstream" / "merl_nbrdf"
+    data.mkdir(parents=True)
+    with pytest.raises(UsageError, match="inside the upstream data folder"):
+        not_inside(data / "basis.npz", [data], "--out")
+    with pytest.raises(UsageError, match="inside the upstream data folder"):
+        not_inside(tmp_path / "link" / "basis.npz", [data], "--out") if _symlink(tmp_path / "link", data) else \
+            pytest.skip("no symbolic links here")
+    not_inside(tmp_path / "upstream" / "basis.npz", [data], "--out")  # beside the dataset is fine
+    # An input that does not exist yet is matched by its absolute path; None inputs are skipped.
+    with pytest.raises(UsageError, match="also an input"):
+        not_an_input(tmp_path / "sub" / ".." / "x.npz", [None, tmp_path / "x.npz"], "--out")
+    # A missing parent folder is accepted (the atomic writer makes it) and nothing is created now.
+    assert writable_output(tmp_path / "new" / "deeper" / "x.npz", "--out") == tmp_path / "new" / "deeper" / "x.npz"
+    assert not (tmp_path / "new").exists()
+
+
+def _symlink(link: Path, target: Path) -> bool:
+    try:
+        link.symlink_to(target, target_is_directory=True)
+    except OSError:
+        return False
+    return True
