@@ -1,0 +1,20 @@
+"""Ranges of the colour controls, shared by the command line and the add-on's properties.
+
+The add-on's ``hue_shift``, ``saturation`` and ``lightness`` properties (addon/properties.py) carry the
+same bounds as Blender ``min``/``max``; ``python -m core edit`` refuses values outside them, so a value
+the add-on cannot hold (``--lightness 1e39``) never reaches the solve. Each pair is ``(low, high)``,
+both inclusive.
+"""
+
+from __future__ import annotations
+
+#: Hue rotation of every component's chroma vector, in degrees.
+HUE_SHIFT_DEG = (-180.0, 180.0)
+#: Factor on every component's chroma (1 keeps it, 0 greys it out).
+SATURATION = (0.0, 10.0)
+#: Factor on the reflectance at every angle (1 keeps it); above 0, since 0 would be black with no finish.
+LIGHTNESS = (0.05, 20.0)
+#: Weight of a held attribute's drift in the solve (``edit --hold``), relative to a target's (1). The
+#: add-on has no hold control. 1e6 still solves on the synthetic test space and 1e30 gives NaN (the held
+#: terms swamp the normal matrix), so the command line stops well below, at a thousand.
+HOLD_WEIGHT = (0.0, 1000.0)
