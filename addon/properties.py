@@ -31,6 +31,7 @@ from bpy.props import (
 )
 from bpy.types import PropertyGroup
 
+from ..core import limits
 from ..core.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
 from . import guard
 
@@ -135,16 +136,19 @@ class PerceptualMaterialProperties(PropertyGroup):
     # An angle: Blender shows degrees and stores radians; live.hue_shift_deg gives the core its degrees.
     hue_shift: FloatProperty(
         name="Hue Shift", description="Rotate the hue of every component's colour (an angle, -180° to 180°)",
-        subtype='ANGLE', default=0.0, min=-math.pi, max=math.pi, precision=1, options=set(),
+        subtype='ANGLE', default=0.0, min=math.radians(limits.HUE_SHIFT_DEG[0]),
+        max=math.radians(limits.HUE_SHIFT_DEG[1]), precision=1, options=set(),
         update=_colour_update)
     saturation: FloatProperty(
         name="Saturation", description="Scale the saturation of every component (1 keeps it, 0 greys it out)",
-        default=1.0, min=0.0, soft_max=2.0, max=10.0, precision=3, options=set(), update=_colour_update)
+        default=1.0, min=limits.SATURATION[0], soft_max=2.0, max=limits.SATURATION[1], precision=3, options=set(),
+        update=_colour_update)
     lightness: FloatProperty(
         name="Lightness",
         description="Scale the reflectance at every angle: lighter or darker, same finish (1 keeps it, 0.5 halves "
                     "it). Moves the attributes too, above all Bright",
-        default=1.0, min=0.05, soft_min=0.25, soft_max=2.0, max=20.0, precision=3, options=set(),
+        default=1.0, min=limits.LIGHTNESS[0], soft_min=0.25, soft_max=2.0, max=limits.LIGHTNESS[1], precision=3,
+        options=set(),
         update=_colour_update)
     path: CollectionProperty(type=PerceptualPathPoint, name="Edit Path",
                              description="Points of the last edits, oldest first, drawn in the slice plot")

@@ -17,6 +17,9 @@ import json
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from core.data import STAMP_NAME  # noqa: E402  (the repository root is not on the path for a script)
+
 FORMAT_VERSION = 1
 KIND = "perceptual-materials/upstream-manifest"
 
@@ -73,7 +76,7 @@ def dataset_entry(folder: Path, spec: dict) -> dict:
     for path in sorted(folder.rglob("*")):
         if path.is_symlink():
             raise SystemExit(f"error: {path} is a symbolic link; the manifest lists plain files only")
-        if not path.is_file():
+        if not path.is_file() or path.name == STAMP_NAME:  # the cache's own verification stamp is not data
             continue
         rel = path.relative_to(folder).as_posix()
         entry = {"size": path.stat().st_size, "sha256": sha256_file(path), "required": rel not in spec["optional"]}
