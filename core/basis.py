@@ -7,6 +7,7 @@ have published coordinates: the affine R^2 of our L against theirs, per componen
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,7 +17,7 @@ import numpy as np
 
 from . import nbrdf
 from .grid import merl_grid
-from .pcaspace import MAX_ANGLE_DEG, PCSpace, basis_cells
+from .pcaspace import MAX_ANGLE_DEG, PCSpace, StreamedFit, basis_cells, cell_chunks
 from .published import affine_fit, best_axis_signs, load_published_L, merl_name
 
 Progress = Callable[[int, int, str], None]
@@ -39,23 +40,157 @@ def evaluate_nbrdf_folder(folder: str | Path, cells: np.ndarray, progress: Progr
     return [p.stem for p in files], values
 
 
+class ChunkStore:
+    """float32 chunks kept between passes in an unnamed temporary file, not in memory.
+
+    Written chunks sit in the operating system's file cache while memory allows (reading them back
+    costs no re-evaluation), and count against no process's resident memory. The file has no name
+    on disk and vanishes when closed or when the process dies.
+    """
+
+    def __init__(self, directory: str | Path | None = None):
+        self._file = tempfile.TemporaryFile(dir=directory)
+        self._spans: list[tuple[int, tuple[int, ...]]] = []
+
+    def append(self, array: np.ndarray) -> None:
+        array = np.ascontiguousarray(array, dtype=np.float32)
+        self._spans.append((self._file.seek(0, 2), array.shape))
+        self._file.write(memoryview(array).cast("B"))
+
+    def read(self, index: int) -> np.ndarray:
+        offset, shape = self._spans[index]
+        out = np.empty(shape, dtype=np.float32)
+        self._file.seek(offset)
+        if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
+            raise OSError("the temporary file of the streamed build was truncated")
+        return out
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class StreamedValues:
+    """BRDF values produced chunk by chunk of cells by ``evaluate(rows)`` -> (n, m, 3) float32, for several passes.
+
+    ``first_pass(chunks)`` evaluates each chunk (slices of the cells) in turn and yields
+    ``(index, values)``; ``again(chunks)`` yields the same arrays later, read back from a
+    :class:`ChunkStore` (or evaluated again when ``scratch`` is False or no temporary file can be
+    written). Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, evaluate: Callable[[slice], np.ndarray], scratch: bool = True):
+        self.evaluate = evaluate
+        self._scratch = scratch
+        self._store: ChunkStore | None = None
+
+    def first_pass(self, chunks):
+        self.close()
+        if self._scratch:
+            try:
+                self._store = ChunkStore()
+            except OSError:  # no writable temporary folder: evaluate again in later passes
+                self._store = None
+        for i, rows in enumerate(chunks):
+            values = self.evaluate(rows)
+            if self._store is not None:
+                try:
+                    self._store.append(values)
+                except OSError:  # e.g. the disk is full: drop the store, evaluate again later
+                    self.close()
+            yield i, values
+
+    def again(self, chunks):
+        for i, rows in enumerate(chunks):
+            yield i, (self._store.read(i) if self._store is not None else self.evaluate(rows))
+
+    def close(self) -> None:
+        if self._store is not None:
+            self._store.close()
+            self._store = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class NbrdfCells(StreamedValues):
+    """The neural reconstructions of a ``merl_nbrdf`` folder, evaluated chunk by chunk at the MERL ``cells``.
+
+    Values are float32 in 1/sr, materials sorted by name (``names``); see :class:`StreamedValues`.
+    """
+
+    def __init__(self, folder: str | Path, cells: np.ndarray, scratch: bool = True):
+        files = nbrdf.list_materials(folder)
+        self.names = [p.stem for p in files]
+        self.networks = [nbrdf.load(p) for p in files]
+        g = merl_grid()
+        # evaluate_half_diff casts its inputs to float32 anyway: keep them so (half the memory).
+        self.half = g.half[cells].astype(np.float32)
+        self.diff = g.diff[cells].astype(np.float32)
+        super().__init__(self._evaluate, scratch)
+
+    def _evaluate(self, rows: slice) -> np.ndarray:
+        """Values (n, m, 3) float32 of every network at the cells ``rows`` (a slice of the cells)."""
+        half, diff = self.half[rows], self.diff[rows]
+        out = np.empty((len(self.networks), len(half), 3), dtype=np.float32)
+        for i, network in enumerate(self.networks):
+            out[i] = network.evaluate_half_diff(half, diff)
+        return out
+
+
+def fit_streamed(source: StreamedValues, fit: StreamedFit, names, provenance, progress=None, share=(0.0, 1.0)):
+    """Pass 1 of ``fit`` over ``source`` and :meth:`StreamedFit.solve`; ``progress(fraction, message)`` per chunk.
+
+    Returns the basis with its components still to fill (pass 2 is the caller's, which may do more
+    work per chunk, e.g. the library extension).
+    """
+    lo, hi = share
+    for i, values in source.first_pass(fit.chunks):
+        fit.add(values, i)
+        if progress:
+            progress(lo + (hi - lo) * (i + 1) / len(fit.chunks),
+                     f"evaluated {fit.n} BRDFs at {fit.chunks[i].stop} of {len(fit.cells)} cells")
+    return fit.solve(names=names, provenance=provenance)
+
+
 def build_from_nbrdf(
     folder: str | Path,
     n_components: int = 5,
     max_angle_deg: float = MAX_ANGLE_DEG,
     progress: Progress | None = None,
 ) -> PCSpace:
-    """Learn the PC space from the neural MERL reconstructions in ``folder`` (a ``merl_nbrdf`` directory)."""
+    """Learn the PC space from the neural MERL reconstructions in ``folder`` (a ``merl_nbrdf`` directory).
+
+    Streamed (:class:`.pcaspace.StreamedFit`): the networks are evaluated chunk by chunk of cells and
+    never held at all cells at once. ``progress(done, total, label)`` is called after each chunk of
+    each of the two passes (``total`` counts both).
+    """
     start = time.perf_counter()
     cells = basis_cells(max_angle_deg=max_angle_deg)
-    names, values = evaluate_nbrdf_folder(folder, cells, progress)
-    provenance = {
+    source = NbrdfCells(folder, cells)
+    fit = StreamedFit(cells, len(source.names), n_components=n_components)
+    total = 2 * len(fit.chunks)
+
+    def step(fraction, message):
+        if progress:
+            progress(round(fraction * total), total, message)
+
+    try:
+        space = fit_streamed(source, fit, source.names, {}, step, share=(0.0, 0.5))
+        for i, values in source.again(fit.chunks):
+            fit.add_components(values, i)
+            step(0.5 + 0.5 * (i + 1) / len(fit.chunks), "components")
+    finally:
+        source.close()
+    space.provenance_ = {
         "source": "merl_nbrdf (Sztrajman et al. 2021, neural reconstructions of the MERL BRDFs)",
-        "n_materials": len(names),
+        "n_materials": len(source.names),
         "max_angle_deg": max_angle_deg,
         "seconds": round(time.perf_counter() - start, 1),
     }
-    return PCSpace(n_components=n_components).fit(values, cells, names=names, provenance=provenance)
+    return space
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg.blas import dsyrk as _dsyrk
 
 from . import colour
 from .artifact import ArtifactError, load_npz, save_npz
@@ -54,6 +55,12 @@ def _gram(rows: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
         block = rows[:, start : start + chunk].astype(np.float64)
         gram += block @ block.T
     return gram
+
+
+def _median_rows(weighted: np.ndarray) -> np.ndarray:
+    # Per-cell median over the observations (rows) of ``weighted`` (3n, m): the same value as
+    # np.median(weighted, axis=0), taken on a contiguous transposed copy, which partitions ~1.5x faster.
+    return np.median(np.ascontiguousarray(weighted.T), axis=1).astype(np.float32)
 
 
 def _orient(components: np.ndarray) -> np.ndarray:
@@ -132,6 +139,31 @@ class PCSpace:
         weights = 1.0 / (self.singular_values_**2 + self.eta)
         coeffs = centred.astype(np.float32) @ self.components_  # (..., 3, K)
         return np.swapaxes(coeffs.astype(np.float64) * weights, -1, -2)
+
+    def project_partial(self, brdf: np.ndarray, rows: slice, overwrite: bool = False) -> np.ndarray:
+        """Unweighted projection sums (..., 3, K), float64, of BRDF values (..., m, 3) at the basis cells ``rows``.
+
+        ``rows`` is a slice of ``cells_`` (a chunk of cells); summing the results over chunks that
+        cover every cell and passing the total to :meth:`finish_projection` gives :meth:`project`
+        without holding all cells of a batch of BRDFs at once. The mapping is float32 as in
+        :meth:`project` and done in place on a float32 ``brdf`` when ``overwrite`` is true; the
+        chunks' sums are float64.
+        """
+        brdf = np.asarray(brdf)
+        if overwrite and brdf.dtype == np.float32:
+            x = np.abs(brdf, out=brdf)
+        else:
+            x = np.abs(brdf).astype(np.float32, copy=False)
+        x *= self.cos_weight_[rows, None]
+        x += np.float32(self.eps)
+        x /= (self.median_[rows] + np.float32(self.eps))[:, None]
+        np.log(x, out=x)
+        x -= self.mean_[rows, None]
+        return np.swapaxes(np.matmul(self.components_[rows].T, x), -1, -2).astype(np.float64)
+
+    def finish_projection(self, sums: np.ndarray) -> np.ndarray:
+        """Coefficients (..., K, 3) from the summed :meth:`project_partial` output (..., 3, K)."""
+        return np.swapaxes(sums * (1.0 / (self.singular_values_**2 + self.eta)), -1, -2)
 
     def _check_fitted(self):
         if self.components_ is None:
@@ -317,3 +349,128 @@ class PCSpace:
         """Read a basis written by :meth:`save`, validating kind, version, shapes and the fingerprint."""
         meta, arrays = load_npz(path, KIND, FORMAT_VERSION, {name: spec for name, spec in cls._SCHEMA.items()})
         return cls.from_parts(meta, arrays, source=str(path))
+
+
+# -- streamed fit ----------------------------------------------------------------------------------
+# Cells per chunk: 100 materials x 8192 cells x 3 channels is 10 MB of float32, so a chunk's temporaries
+# stay in cache and below the allocator's threshold for fresh (page-faulting) memory maps.
+STREAM_CHUNK = 1 << 13
+
+
+def cell_chunks(n_cells: int, chunk: int = STREAM_CHUNK) -> list[slice]:
+    """Consecutive slices of at most ``chunk`` cells covering ``range(n_cells)``."""
+    return [slice(start, min(start + chunk, n_cells)) for start in range(0, n_cells, chunk)]
+
+
+class StreamedFit:
+    """:meth:`PCSpace.fit`, computed over chunks of cells so that no (n, N, 3) array is ever held.
+
+    The mapping is per cell (median, mean), so each chunk of cells is mapped on its own; the PCA
+    needs only the (3n x 3n) Gram matrix of the mapped, centred rows, summed over chunks.
+
+    1. :meth:`add` every chunk of :attr:`chunks` once, in order, with the BRDF values (n, m, 3)
+       of all training materials at its cells: medians, means, Gram matrix, row sums.
+    2. :meth:`solve`: eigenvectors, singular values, axis signs, and the training coefficients,
+       which follow from the Gram matrix alone (``centred @ components = G U``), so they need no
+       second pass. Returns the :class:`PCSpace` with its components still to fill.
+    3. :meth:`add_components` every chunk again, with the same values: its rows of the components.
+
+    Precision: values, mapping and components are float32, as in :meth:`PCSpace.fit`. The Gram
+    matrix, row sums, eigen-decomposition and training coefficients are float64: the Gram sums a
+    million products per entry, and the eigenvalues span five orders of magnitude.
+    """
+
+    def __init__(self, cells: np.ndarray, n_materials: int, n_components: int = 5, eps: float = EPS,
+                 eta: float = ETA, chunk: int = STREAM_CHUNK):
+        self.space = PCSpace(n_components=n_components, eps=eps, eta=eta)
+        self.cells = np.asarray(cells, dtype=np.int64)
+        self.n = int(n_materials)
+        if 3 * self.n <= n_components:
+            raise ValueError(f"need more than {n_components} observations, got {3 * self.n} from {self.n} BRDFs")
+        self.chunks = cell_chunks(len(self.cells), chunk)
+        self.cos_weight = merl_grid().cos_product[self.cells].astype(np.float32)
+        self.median = np.empty(len(self.cells), dtype=np.float32)
+        self.mean = np.empty(len(self.cells), dtype=np.float32)
+        self.gram = np.zeros((3 * self.n, 3 * self.n), order="F")  # upper triangle, filled by dsyrk
+        self.row_sums = np.zeros(3 * self.n)
+        self._added = 0
+        self._eigvec = None
+
+    def _centred(self, values: np.ndarray, rows: slice, first: bool = False) -> np.ndarray:
+        """Mapped, centred observations (m, 3n) float32 of ``values`` (n, m, 3) at the cells ``rows``.
+
+        Cells-major (one row per cell, the 3n observations ``3 i + c`` along it) so that the per-cell
+        median and mean read contiguous memory. ``first``: compute and store the chunk's median and mean.
+        """
+        values = np.asarray(values)
+        m = rows.stop - rows.start
+        if values.shape != (self.n, m, 3):
+            raise ValueError(f"values must have shape ({self.n}, {m}, 3) for cells {rows.start}:{rows.stop}, "
+                             f"got {values.shape}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError("brdfs contains NaN or infinity")
+        x = np.empty((m, self.n, 3), dtype=np.float32)
+        np.abs(values.transpose(1, 0, 2), out=x, casting="same_kind")
+        x = x.reshape(m, 3 * self.n)
+        x *= self.cos_weight[rows, None]
+        if first:
+            self.median[rows] = np.median(x, axis=1)
+        # The same float32 operations as PCSpace._map_weighted, done in place.
+        x += np.float32(self.space.eps)
+        x /= (self.median[rows] + np.float32(self.space.eps))[:, None]
+        np.log(x, out=x)
+        if first:
+            self.mean[rows] = x.mean(axis=1, dtype=np.float64).astype(np.float32)
+        x -= self.mean[rows, None]
+        return x
+
+    def add(self, values: np.ndarray, index: int) -> None:
+        """Pass 1 over chunk ``index`` (in order): ``values`` (n, m, 3), 1/sr, at the chunk's cells."""
+        if index != self._added:
+            raise ValueError(f"chunks must be added in order: expected chunk {self._added}, got {index}")
+        centred = self._centred(values, self.chunks[index], first=True)
+        # float64 products in sub-blocks (a float64 copy of the chunk would double its memory); dsyrk
+        # fills the upper triangle only, half the work of a general product.
+        for start in range(0, len(centred), 2048):
+            block = centred[start : start + 2048].astype(np.float64)
+            _dsyrk(1.0, block.T, beta=1.0, c=self.gram, trans=0, overwrite_c=1)
+            self.row_sums += block.sum(axis=0)
+        self._added += 1
+
+    def solve(self, names=(), provenance=None) -> PCSpace:
+        """After pass 1: the fitted :class:`PCSpace`, components still zero (fill them with :meth:`add_components`)."""
+        if self._added != len(self.chunks):
+            raise ValueError(f"pass 1 saw {self._added} of {len(self.chunks)} chunks")
+        space, k = self.space, self.space.n_components
+        upper = np.triu(self.gram)
+        self.gram = upper + np.triu(upper, 1).T
+        eigval, eigvec = np.linalg.eigh(self.gram)
+        order = np.argsort(eigval)[::-1][:k]
+        # The sum of each component over the cells is row_sums @ U: the sign rule of _orient without the components.
+        u = eigvec[:, order]
+        signs = np.where(self.row_sums @ u < 0, -1.0, 1.0)
+        paper_signs = np.ones(k)
+        paper_signs[: len(PAPER_AXIS_SIGNS)] = PAPER_AXIS_SIGNS[:k]
+        signs *= paper_signs
+        self._eigvec = (u * signs).astype(np.float32)
+        space.cells_ = self.cells
+        space.cos_weight_ = self.cos_weight
+        space.median_ = self.median
+        space.mean_ = self.mean
+        space.components_ = np.zeros((len(self.cells), k), dtype=np.float32)
+        space.singular_values_ = np.sqrt(np.maximum(eigval[order], 0.0))
+        space.explained_variance_ratio_ = eigval[order] / eigval.sum()
+        space.training_names_ = tuple(names)
+        weights = 1.0 / (space.singular_values_**2 + space.eta)
+        # centred @ components = centred @ centred.T @ U = G U, for every training row at once.
+        coefficients = (self.gram @ (u * signs)) * weights  # (3n, K)
+        space.training_coefficients_ = np.swapaxes(coefficients.reshape(self.n, 3, k), 1, 2).copy()
+        space.provenance_ = dict(provenance or {})
+        return space
+
+    def add_components(self, values: np.ndarray, index: int) -> None:
+        """Pass 2 over chunk ``index``: its rows of ``space.components_`` from the same ``values`` as in pass 1."""
+        if self._eigvec is None:
+            raise ValueError("call solve() after pass 1 before add_components()")
+        rows = self.chunks[index]
+        self.space.components_[rows] = self._centred(values, rows) @ self._eigvec

@@ -15,15 +15,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .basis import evaluate_nbrdf_folder
+from .basis import NbrdfCells, StreamedValues, fit_streamed
 from .controlspace import ControlSpace, coordinates, hull_range
 from .functionals import AttributeFunctionals
 from .hull import Hull, convex_combination_of_nearest, gibbs_sample
-from .pcaspace import PCSpace, basis_cells
+from .pcaspace import PCSpace, StreamedFit, basis_cells, cell_chunks
 from .published import load_published_L, merl_name
 from .ratings import ATTRIBUTES, mos_from_surveys
 
 Log = Callable[[str], None]
+Progress = Callable[[float, str], None]  # (fraction done in [0, 1], what is being done)
 N_EXTENDED = 300  # the paper extended MERL's 100 to 400 materials
 
 
@@ -56,45 +57,97 @@ def stimulus_positions(basis: PCSpace, stimuli, published: dict[str, np.ndarray]
     return np.array(positions), np.sqrt(np.mean(residual**2, axis=0))
 
 
-def extend_library(basis: PCSpace, hull: Hull, values: np.ndarray, n: int, seed: int = 2016, batch: int = 16):
-    """Coefficients (n, K, 3) of new materials made as in Sec. 3.2, with their neighbours and weights.
+def extension_mixtures(hull: Hull, n: int, seed: int = 2016) -> tuple[np.ndarray, np.ndarray]:
+    """Which measured materials each new material of Sec. 3.2 mixes, and how: indices (n, 3), weights (n, 3).
 
-    Points are Gibbs-sampled uniformly in the hull; each becomes the convex combination (fitted in the
-    5-D space) of its three nearest measured materials, applied to their BRDF ``values`` (m, N, 3) at
-    the basis cells and projected back (a convex combination of valid BRDFs is a valid BRDF).
+    Points are Gibbs-sampled uniformly in the hull; each becomes the convex combination (fitted in
+    the 5-D space) of its three nearest measured materials (``hull.points_``).
     """
     samples = gibbs_sample(hull, n, np.random.default_rng(seed))
-    indices, weights = convex_combination_of_nearest(hull.points_, samples, k=3)
-    coefficients = np.empty((n, basis.n_components, 3))
-    for start in range(0, n, batch):
-        idx, w = indices[start : start + batch], weights[start : start + batch]
-        mixed = np.einsum("bk,bknc->bnc", w.astype(np.float32), values[idx])
-        coefficients[start : start + batch] = basis.project(mixed)
-    return coefficients, indices, weights
+    return convex_combination_of_nearest(hull.points_, samples, k=3)
 
 
-def build_human_space(root: str | Path, log: Log = print, seed: int = 2016) -> ControlSpace:
-    """The human-rated control space from an upstream data folder (``merl_nbrdf`` and ``serrano2016``)."""
+def mixture_sums(basis: PCSpace, values: np.ndarray, rows: slice, indices: np.ndarray, weights: np.ndarray,
+                 batch: int = 50) -> np.ndarray:
+    """Projection sums (m, 3, K) over the cells ``rows`` of the mixtures ``weights`` (m, k) of ``values[indices]``.
+
+    ``values`` (n, len(rows), 3) are the measured BRDFs at those cells (1/sr). A convex combination
+    of valid BRDFs is a valid BRDF; mixed per cell in float32 as the BRDF values are, projected with
+    :meth:`PCSpace.project_partial` (sum the results over all chunks, then ``finish_projection``).
+    """
+    w = np.asarray(weights).astype(np.float32)
+    out = np.empty((len(indices), 3, basis.n_components))
+    for start in range(0, len(indices), batch):  # a batch of mixtures at a time bounds the temporaries
+        idx, wb = indices[start : start + batch], w[start : start + batch, :, None, None]
+        mixed = values[idx[:, 0]] * wb[:, 0]
+        for j in range(1, idx.shape[1]):
+            mixed += values[idx[:, j]] * wb[:, j]
+        out[start : start + batch] = basis.project_partial(mixed, rows, overwrite=True)
+    return out
+
+
+def extend_library(basis: PCSpace, hull: Hull, values: np.ndarray, n: int, seed: int = 2016):
+    """Coefficients (n, K, 3) of new materials made as in Sec. 3.2, with their neighbours and weights.
+
+    ``values`` (m, N, 3) are the measured BRDFs at the basis cells (1/sr); see
+    :func:`extension_mixtures` and :func:`mixture_sums`. One pass over the cells in chunks, all
+    mixtures per chunk: no mixed BRDF is ever held at every cell.
+    """
+    indices, weights = extension_mixtures(hull, n, seed)
+    sums = np.zeros((n, 3, basis.n_components))
+    for rows in cell_chunks(len(basis.cells_)):
+        sums += mixture_sums(basis, values[:, rows], rows, indices, weights)
+    return basis.finish_projection(sums), indices, weights
+
+
+def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
+                      progress: Progress | None = None) -> ControlSpace:
+    """The human-rated control space from an upstream data folder (``merl_nbrdf`` and ``serrano2016``).
+
+    Streamed over chunks of cells (:class:`.pcaspace.StreamedFit`): about 0.5 GB of memory at most,
+    the networks' values kept between the two passes in an unnamed temporary file of about 1.3 GB
+    (evaluated again if none can be written). ``progress(fraction, message)``, when given, is
+    called often (fraction from 0 to 1) for a progress bar; ``log`` gets the stage lines.
+    """
     root = Path(root)
     started = time.perf_counter()
+    report = progress or (lambda fraction, message: None)
     log("evaluating the 100 neural MERL reconstructions")
+    report(0.0, "loading the neural MERL reconstructions")
     cells = basis_cells()
-    names, values = evaluate_nbrdf_folder(root / "merl_nbrdf", cells)
-    basis = PCSpace().fit(values, cells, names=names,
-                          provenance={"source": "merl_nbrdf (neural reconstructions of MERL)", "n_materials": len(names)})
-    log("computing mean opinion scores from the raw surveys")
-    mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
-    positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(root / "serrano2016"))
-    log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
-    log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
-    functionals = AttributeFunctionals(random_state=0).fit(positions, mos.scores, ATTRIBUTES)
-    merl_x = coordinates(basis.to_lab(basis.training_coefficients_))
-    hull = Hull(merl_x)
-    functionals.set_range(*hull_range(functionals, hull, seed))
-    log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
-    extended, _, _ = extend_library(basis, hull, values, N_EXTENDED, seed)
-    library_names = tuple(names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
+    source = NbrdfCells(root / "merl_nbrdf", cells)
+    try:
+        fit = StreamedFit(cells, len(source.names))
+        basis = fit_streamed(source, fit, source.names,
+                                {"source": "merl_nbrdf (neural reconstructions of MERL)",
+                                 "n_materials": len(source.names)}, report, share=(0.0, 0.6))
+        log("computing mean opinion scores from the raw surveys")
+        report(0.6, "computing mean opinion scores from the raw surveys")
+        mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
+        positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(root / "serrano2016"))
+        log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
+        log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
+        report(0.62, "fitting 14 RBF functionals")
+        functionals = AttributeFunctionals(random_state=0).fit(positions, mos.scores, ATTRIBUTES)
+        merl_x = coordinates(basis.to_lab(basis.training_coefficients_))
+        merl_hull = Hull(merl_x)
+        log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
+        report(0.7, "extending the library")
+        indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
+        # Pass 2: the components and the projections of all mixtures, chunk by chunk.
+        sums = np.zeros((N_EXTENDED, 3, basis.n_components))
+        for i, values in source.again(fit.chunks):
+            fit.add_components(values, i)
+            sums += mixture_sums(basis, values, fit.chunks[i], indices, weights)
+            report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
+    finally:
+        source.close()
+    extended = basis.finish_projection(sums)
+    library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
     library = np.concatenate([basis.training_coefficients_, extended])
+    hull = merl_hull
+    report(0.96, "normalising the attributes over the hull")
+    functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Serrano et al. 2016",
         "scores": "human",
@@ -106,6 +159,7 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016) -> C
         "seed": seed,
     }
     log(f"built in {time.perf_counter() - started:.1f} s")
+    report(1.0, "built")
     return ControlSpace(basis, hull, functionals, library_names, library, provenance)
 
 
@@ -120,20 +174,26 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     hull of the library. Deterministic for a given seed on a given machine.
     """
     from .library import evaluate_at_cells, procedural_library
-    from .predictor import load_default
+    from .predictor import load_default, statistic_cells
 
     started = time.perf_counter()
     materials = procedural_library(seed)
     cells = basis_cells()
-    log(f"tabulating {len(materials)} analytic materials")
-    values = evaluate_at_cells(materials, cells)
     names = [m.name for m in materials]
-    basis = PCSpace().fit(values, cells, names=names,
-                          provenance={"source": f"procedural analytic library (seed {seed})", "n_materials": len(names)})
+    log(f"tabulating {len(materials)} analytic materials")
+    # Streamed as the human-rated space is: the library is evaluated chunk by chunk of cells and
+    # kept between the two passes in a temporary file, never at all cells in memory.
+    fit = StreamedFit(cells, len(materials))
+    with StreamedValues(lambda rows: evaluate_at_cells(materials, cells[rows])) as source:
+        basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
+                                                  "n_materials": len(names)})
+        for i, values in source.again(fit.chunks):
+            fit.add_components(values, i)
     predictor = load_default()
     log(f"scores {predictor.label}")
-    scores = predictor.predict_brdf(values, cells)
-    del values
+    # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
+    read = np.intersect1d(cells, statistic_cells())
+    scores = predictor.predict_brdf(evaluate_at_cells(materials, read), read)
     x = coordinates(basis.to_lab(basis.training_coefficients_))
     log("fitting 14 RBF functionals on the predicted scores")
     functionals = AttributeFunctionals(random_state=0).fit(x, scores, ATTRIBUTES)
