@@ -164,7 +164,11 @@ which is downloaded first (with Online Access enabled) unless it is already on t
 
                 found = data.resolve_data_dir(_UPSTREAM, allow_download=True, cache_dir=session.user_dir("upstream"),
                                               progress=progress, cancel=job.cancel)
-            space = build_human_space(found, log=job.log)  # job.log stops it when cancelled
+            def built(fraction, message):
+                job.report(message, fraction)  # the panel's progress bar
+                job.check()  # stops the build when cancelled
+
+            space = build_human_space(found, log=job.log, progress=built)  # job.log stops it too
             job.report("saving the space")
             space.save(path)
             return session.add(space, path)

@@ -7,8 +7,10 @@ have published coordinates: the affine R^2 of our L against theirs, per componen
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +71,32 @@ class ChunkStore:
         self._file.close()
 
 
+def one_blas_thread():
+    """A context in which BLAS runs on one thread: the streamed builds keep both cores busy with two
+    threads of their own, and BLAS threads on top would only contend (and spin) for the same cores."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a scikit-learn dependency, but the builds work (more slowly) without it
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _prefetched(items, produce):
+    """``(i, produce(item))`` for each of ``items``, the next one produced in a second thread meanwhile.
+
+    numpy releases the GIL in its loops and matrix products, so while the caller works on one
+    chunk the next is evaluated on the other core. Results come in order, whatever the timing.
+    """
+    items = list(items)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(produce, items[0]) if items else None
+        for i in range(len(items)):
+            result = pending.result()
+            if i + 1 < len(items):
+                pending = pool.submit(produce, items[i + 1])
+            yield i, result
+
+
 class StreamedValues:
     """BRDF values produced chunk by chunk of cells by ``evaluate(rows)`` -> (n, m, 3) float32, for several passes.
 
@@ -90,18 +118,23 @@ class StreamedValues:
                 self._store = ChunkStore()
             except OSError:  # no writable temporary folder: evaluate again in later passes
                 self._store = None
-        for i, rows in enumerate(chunks):
-            values = self.evaluate(rows)
-            if self._store is not None:
-                try:
-                    self._store.append(values)
-                except OSError:  # e.g. the disk is full: drop the store, evaluate again later
-                    self.close()
+        for i, values in _prefetched(chunks, self.evaluate):
+            self._keep(values)
             yield i, values
 
+    def _keep(self, values: np.ndarray) -> None:
+        if self._store is not None:
+            try:
+                self._store.append(values)
+            except OSError:  # e.g. the disk is full: drop the store, evaluate again later
+                self.close()
+
     def again(self, chunks):
-        for i, rows in enumerate(chunks):
-            yield i, (self._store.read(i) if self._store is not None else self.evaluate(rows))
+        store = self._store
+        if store is None:
+            yield from _prefetched(chunks, self.evaluate)
+        else:
+            yield from _prefetched(range(len(chunks)), store.read)
 
     def close(self) -> None:
         if self._store is not None:
@@ -177,13 +210,14 @@ def build_from_nbrdf(
         if progress:
             progress(round(fraction * total), total, message)
 
-    try:
-        space = fit_streamed(source, fit, source.names, {}, step, share=(0.0, 0.5))
-        for i, values in source.again(fit.chunks):
-            fit.add_components(values, i)
-            step(0.5 + 0.5 * (i + 1) / len(fit.chunks), "components")
-    finally:
-        source.close()
+    with one_blas_thread():
+        try:
+            space = fit_streamed(source, fit, source.names, {}, step, share=(0.0, 0.5))
+            for i, values in source.again(fit.chunks):
+                fit.add_components(values, i)
+                step(0.5 + 0.5 * (i + 1) / len(fit.chunks), "components")
+        finally:
+            source.close()
     space.provenance_ = {
         "source": "merl_nbrdf (Sztrajman et al. 2021, neural reconstructions of the MERL BRDFs)",
         "n_materials": len(source.names),

@@ -3,19 +3,21 @@
 ``build_human_space`` follows the paper: the PC basis of the 100 MERL BRDFs, mean opinion scores from
 the raw surveys, positions of the rated stimuli in our basis (MERL ones by projection, synthesized ones
 through an affine map fitted on the MERL materials both bases share), one RBF functional per attribute,
-the hull of the MERL materials, normalisation over the hull, and the database extension of Sec. 3.2
-(new materials as convex combinations of the three nearest measured ones) as a library to start from.
+the database extension of Sec. 3.2 (new materials as convex combinations of the three nearest measured
+ones, sampled in the hull of the MERL materials) as a library to start from, the hull of that whole
+library, and normalisation over the hull.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from .basis import NbrdfCells, StreamedValues, fit_streamed
+from .basis import NbrdfCells, StreamedValues, fit_streamed, one_blas_thread
 from .controlspace import ControlSpace, coordinates, hull_range
 from .functionals import AttributeFunctionals
 from .hull import Hull, convex_combination_of_nearest, gibbs_sample
@@ -68,7 +70,7 @@ def extension_mixtures(hull: Hull, n: int, seed: int = 2016) -> tuple[np.ndarray
 
 
 def mixture_sums(basis: PCSpace, values: np.ndarray, rows: slice, indices: np.ndarray, weights: np.ndarray,
-                 batch: int = 50) -> np.ndarray:
+                 batch: int = 50, pool: ThreadPoolExecutor | None = None) -> np.ndarray:
     """Projection sums (m, 3, K) over the cells ``rows`` of the mixtures ``weights`` (m, k) of ``values[indices]``.
 
     ``values`` (n, len(rows), 3) are the measured BRDFs at those cells (1/sr). A convex combination
@@ -77,12 +79,18 @@ def mixture_sums(basis: PCSpace, values: np.ndarray, rows: slice, indices: np.nd
     """
     w = np.asarray(weights).astype(np.float32)
     out = np.empty((len(indices), 3, basis.n_components))
-    for start in range(0, len(indices), batch):  # a batch of mixtures at a time bounds the temporaries
+
+    def one_batch(start):  # a batch of mixtures at a time bounds the temporaries
         idx, wb = indices[start : start + batch], w[start : start + batch, :, None, None]
         mixed = values[idx[:, 0]] * wb[:, 0]
         for j in range(1, idx.shape[1]):
             mixed += values[idx[:, j]] * wb[:, j]
         out[start : start + batch] = basis.project_partial(mixed, rows, overwrite=True)
+
+    # Batches write disjoint rows of ``out``: the same result whichever thread runs which.
+    starts = range(0, len(indices), batch)
+    for _ in (pool.map(one_batch, starts) if pool else map(one_batch, starts)):
+        pass
     return out
 
 
@@ -116,11 +124,11 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     report(0.0, "loading the neural MERL reconstructions")
     cells = basis_cells()
     source = NbrdfCells(root / "merl_nbrdf", cells)
-    try:
+    with one_blas_thread(), source:
         fit = StreamedFit(cells, len(source.names))
         basis = fit_streamed(source, fit, source.names,
-                                {"source": "merl_nbrdf (neural reconstructions of MERL)",
-                                 "n_materials": len(source.names)}, report, share=(0.0, 0.6))
+                             {"source": "merl_nbrdf (neural reconstructions of MERL)",
+                              "n_materials": len(source.names)}, report, share=(0.0, 0.6))
         log("computing mean opinion scores from the raw surveys")
         report(0.6, "computing mean opinion scores from the raw surveys")
         mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
@@ -136,16 +144,19 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
         # Pass 2: the components and the projections of all mixtures, chunk by chunk.
         sums = np.zeros((N_EXTENDED, 3, basis.n_components))
-        for i, values in source.again(fit.chunks):
-            fit.add_components(values, i)
-            sums += mixture_sums(basis, values, fit.chunks[i], indices, weights)
-            report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
-    finally:
-        source.close()
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for i, values in source.again(fit.chunks):
+                fit.add_components(values, i)
+                sums += mixture_sums(basis, values, fit.chunks[i], indices, weights, pool=pool)
+                report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
     extended = basis.finish_projection(sums)
     library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
     library = np.concatenate([basis.training_coefficients_, extended])
-    hull = merl_hull
+    # The mixtures are sampled inside the MERL hull, but about a quarter of their projections land
+    # outside it (by up to 0.23): the log mapping and the colour transform are not linear in the
+    # BRDF. Each is a valid BRDF (a convex combination of measured ones), so the space's hull is that
+    # of the whole library, and every library material is a start the editor keeps as it is.
+    hull = Hull(coordinates(basis.to_lab(library)))
     report(0.96, "normalising the attributes over the hull")
     functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
@@ -184,7 +195,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # Streamed as the human-rated space is: the library is evaluated chunk by chunk of cells and
     # kept between the two passes in a temporary file, never at all cells in memory.
     fit = StreamedFit(cells, len(materials))
-    with StreamedValues(lambda rows: evaluate_at_cells(materials, cells[rows])) as source:
+    with one_blas_thread(), StreamedValues(lambda rows: evaluate_at_cells(materials, cells[rows])) as source:
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
                                                   "n_materials": len(names)})
         for i, values in source.again(fit.chunks):

@@ -51,3 +51,31 @@ def test_cli_project_h5_matches_training_coordinates(merl_basis, upstream_dir, t
         expected = merl_basis.to_lab(merl_basis.training_coefficients_[i])
         np.testing.assert_allclose(out[f.stem]["L"], expected[:, 0], atol=1e-3)
         np.testing.assert_allclose(out[f.stem]["a"], expected[:, 1], atol=1e-2)
+
+
+def test_streamed_fit_of_the_networks_matches_the_in_memory_fit(upstream_dir):
+    # The streamed path (networks evaluated chunk by chunk, kept in a temporary file between the passes)
+    # against PCSpace.fit on all values at once, on every 100th basis cell so it takes seconds.
+    from core.basis import NbrdfCells, evaluate_nbrdf_folder, fit_streamed
+    from core.pcaspace import PCSpace, StreamedFit, basis_cells
+
+    cells = basis_cells()[::100]
+    names, values = evaluate_nbrdf_folder(upstream_dir / "merl_nbrdf", cells)
+    reference = PCSpace().fit(values, cells, names=names)
+    fit = StreamedFit(cells, len(names), chunk=2500)
+    with NbrdfCells(upstream_dir / "merl_nbrdf", cells) as source:
+        streamed = fit_streamed(source, fit, source.names, {})
+        for i, chunk in source.again(fit.chunks):
+            fit.add_components(chunk, i)
+    assert streamed.training_names_ == reference.training_names_
+    # The networks are evaluated on other chunk sizes, so their float32 sums of 21 products may round
+    # differently, and exp() turns an ulp of those sums into ~1e-6 of the value: 1e-5 relative.
+    np.testing.assert_allclose(streamed.median_, reference.median_, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(streamed.singular_values_, reference.singular_values_, rtol=1e-6)
+    scale = np.abs(reference.components_).max()
+    np.testing.assert_allclose(streamed.components_, reference.components_, atol=1e-5 * scale)
+    # Coordinates: the reference sums 3 x 10,500 float32 products per coefficient; 1e-5 in x (L / 100).
+    from core.controlspace import coordinates
+
+    np.testing.assert_allclose(coordinates(streamed.to_lab(streamed.training_coefficients_)),
+                               coordinates(reference.to_lab(reference.training_coefficients_)), atol=1e-5)

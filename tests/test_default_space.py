@@ -68,3 +68,66 @@ def test_saved_default_space_loads(default_space, tmp_path):
     default_space.save(tmp_path / "d.npz")
     loaded = ControlSpace.load(tmp_path / "d.npz")
     np.testing.assert_array_equal(loaded.library_coefficients, default_space.library_coefficients)
+
+
+def test_every_library_material_is_inside_the_hull(default_space):
+    # The hull is that of the library's coordinates, so each lies inside or on a facet. 1e-9 (in x, L / 100)
+    # is far above the float64 rounding of Qhull's planes (~1e-15) and far below any real distance.
+    x = coordinates(default_space.basis.to_lab(default_space.library_coefficients))
+    assert np.all(default_space.hull.contains(x, tol=1e-9))
+
+
+@pytest.fixture(scope="module")
+def small_library():
+    """12 analytic materials at every 50th basis cell (~21,000 cells): a fit that takes a second."""
+    from core.library import evaluate_at_cells, procedural_library
+    from core.pcaspace import basis_cells
+
+    cells = basis_cells()[::50]
+    return cells, evaluate_at_cells(procedural_library(2016, n_per_family=2)[:12], cells)
+
+
+@pytest.mark.parametrize("scratch", [True, False])
+def test_streamed_fit_matches_the_in_memory_fit(small_library, scratch):
+    # The streamed fit (chunks of cells, Gram matrix, components in a second pass, values kept in a
+    # temporary file or evaluated again) against PCSpace.fit on all values at once, in one process.
+    from core.basis import StreamedValues, fit_streamed
+    from core.pcaspace import PCSpace, StreamedFit
+
+    cells, values = small_library
+    reference = PCSpace().fit(values, cells)
+    fit = StreamedFit(cells, len(values), chunk=3000)  # uneven chunks: 21,000 cells is not a multiple
+    with StreamedValues(lambda rows: values[:, rows], scratch=scratch) as source:
+        streamed = fit_streamed(source, fit, (), {})
+        for i, chunk in source.again(fit.chunks):
+            fit.add_components(chunk, i)
+    # Medians select a value and means are per cell: the same float32 operations, so the same numbers.
+    np.testing.assert_array_equal(streamed.median_, reference.median_)
+    np.testing.assert_array_equal(streamed.mean_, reference.mean_)
+    # Gram matrix summed in another order (float64): singular values to 1e-12 relative.
+    np.testing.assert_allclose(streamed.singular_values_, reference.singular_values_, rtol=1e-12)
+    # Components: float32 products either way, so to a few float32 ulps of the largest.
+    scale = np.abs(reference.components_).max()
+    np.testing.assert_allclose(streamed.components_, reference.components_, atol=1e-6 * scale)
+    # Training coefficients: from the Gram matrix in float64 here, a float32 sum over the cells in the
+    # reference; the reference's own rounding (~1e-7 relative per term, 21,000 terms) sets the tolerance.
+    scale = np.abs(reference.training_coefficients_).max()
+    np.testing.assert_allclose(streamed.training_coefficients_, reference.training_coefficients_, atol=1e-5 * scale)
+
+
+def test_chunked_projection_and_extension_match_full_projections(small_library):
+    # extend_library projects every mixture chunk by chunk of cells; the reference mixes each new
+    # material at all cells and projects it with PCSpace.project, as the build did before.
+    from core.hull import Hull
+    from core.pcaspace import PCSpace
+    from core.spaces import extend_library
+
+    cells, values = small_library
+    basis = PCSpace().fit(values, cells)
+    hull = Hull(coordinates(basis.to_lab(basis.training_coefficients_)))
+    coefficients, indices, weights = extend_library(basis, hull, values, 20, seed=1)
+    mixed = np.einsum("bk,bknc->bnc", weights.astype(np.float32), values[indices])
+    reference = basis.project(mixed)
+    # float32 sums over ~21,000 cells in both, grouped differently: 1e-5 of the largest coefficient.
+    np.testing.assert_allclose(coefficients, reference, atol=1e-5 * np.abs(reference).max())
+    assert np.all(weights >= 0) and np.allclose(weights.sum(axis=1), 1.0)

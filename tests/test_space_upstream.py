@@ -55,3 +55,30 @@ def test_paper_edits_move_the_attribute_the_right_way(space, material, attribute
     assert outcome.after[attribute] > before + 0.15
     assert outcome.reached or outcome.at_boundary
     assert space.hull.contains(coordinates(outcome.lab), tol=1e-7)
+
+
+def test_every_library_material_is_inside_the_hull(space):
+    # Issue 11: a quarter of the extended materials used to lie outside the MERL hull (by up to 0.23).
+    # The hull is now the library's own, so each lies inside or on a facet; 1e-9 (in x, L / 100) is far
+    # above the float64 rounding of Qhull's planes and far below any real distance.
+    x = coordinates(space.basis.to_lab(space.library_coefficients))
+    assert np.all(space.hull.contains(x, tol=1e-9)), int(np.sum(~space.hull.contains(x, tol=1e-9)))
+
+
+def test_progress_runs_from_zero_to_one(upstream_dir):
+    # What the add-on's progress bar is driven by: fractions that never go back, from 0 to 1. Checked on
+    # a build stopped after pass 1 (the callback raises), which is all the fractions of pass 1.
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def progress(fraction, message):
+        seen.append(fraction)
+        assert isinstance(message, str) and message
+        if fraction >= 0.6:
+            raise Stop
+
+    with pytest.raises(Stop):
+        build_human_space(upstream_dir, log=lambda message: None, progress=progress)
+    assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0) and len(seen) > 100
