@@ -98,21 +98,38 @@ def _prefetched(items, produce):
 
 
 class StreamedValues:
-    """BRDF values produced chunk by chunk of cells by ``evaluate(rows)`` -> (n, m, 3) float32, for several passes.
+    """BRDF values of ``n`` materials produced chunk by chunk of cells, for several passes over the chunks.
 
-    ``first_pass(chunks)`` evaluates each chunk (slices of the cells) in turn and yields
-    ``(index, values)``; ``again(chunks)`` yields the same arrays later, read back from a
-    :class:`ChunkStore` (or evaluated again when ``scratch`` is False or no temporary file can be
-    written). Use as a context manager, or call :meth:`close`.
+    ``evaluate_part(rows, part)`` returns the values (len(part), m, 3) float32 of the materials
+    ``part`` (a slice of range(n)) at the cells ``rows`` (a slice of the cells); the materials of a
+    chunk are evaluated in two halves on two threads. ``first_pass(chunks)`` evaluates each chunk in
+    turn (the next one while the caller works on the current) and yields ``(index, values)``;
+    ``again(chunks)`` yields the same arrays later, read back from a :class:`ChunkStore` (or
+    evaluated again when ``scratch`` is False or no temporary file can be written). Use as a
+    context manager, or call :meth:`close`.
     """
 
-    def __init__(self, evaluate: Callable[[slice], np.ndarray], scratch: bool = True):
-        self.evaluate = evaluate
+    def __init__(self, evaluate_part: Callable[[slice, slice], np.ndarray], n: int, scratch: bool = True):
+        self.evaluate_part = evaluate_part
+        self.n = int(n)
         self._scratch = scratch
         self._store: ChunkStore | None = None
+        self._pool = ThreadPoolExecutor(max_workers=2)
+
+    def evaluate(self, rows: slice) -> np.ndarray:
+        """Values (n, m, 3) float32 of every material at the cells ``rows``."""
+        out = np.empty((self.n, rows.stop - rows.start, 3), dtype=np.float32)
+        half = (self.n + 1) // 2
+
+        def part(sl):
+            out[sl] = self.evaluate_part(rows, sl)
+
+        for _ in self._pool.map(part, (slice(0, half), slice(half, self.n))):
+            pass
+        return out
 
     def first_pass(self, chunks):
-        self.close()
+        self._drop_store()
         if self._scratch:
             try:
                 self._store = ChunkStore()
@@ -127,7 +144,7 @@ class StreamedValues:
             try:
                 self._store.append(values)
             except OSError:  # e.g. the disk is full: drop the store, evaluate again later
-                self.close()
+                self._drop_store()
 
     def again(self, chunks):
         store = self._store
@@ -137,6 +154,10 @@ class StreamedValues:
             yield from _prefetched(range(len(chunks)), store.read)
 
     def close(self) -> None:
+        self._drop_store()
+        self._pool.shutdown()
+
+    def _drop_store(self) -> None:
         if self._store is not None:
             self._store.close()
             self._store = None
@@ -162,13 +183,13 @@ class NbrdfCells(StreamedValues):
         # evaluate_half_diff casts its inputs to float32 anyway: keep them so (half the memory).
         self.half = g.half[cells].astype(np.float32)
         self.diff = g.diff[cells].astype(np.float32)
-        super().__init__(self._evaluate, scratch)
+        super().__init__(self._evaluate_part, len(self.networks), scratch)
 
-    def _evaluate(self, rows: slice) -> np.ndarray:
-        """Values (n, m, 3) float32 of every network at the cells ``rows`` (a slice of the cells)."""
+    def _evaluate_part(self, rows: slice, part: slice) -> np.ndarray:
         half, diff = self.half[rows], self.diff[rows]
-        out = np.empty((len(self.networks), len(half), 3), dtype=np.float32)
-        for i, network in enumerate(self.networks):
+        networks = self.networks[part]
+        out = np.empty((len(networks), len(half), 3), dtype=np.float32)
+        for i, network in enumerate(networks):
             out[i] = network.evaluate_half_diff(half, diff)
         return out
 

@@ -43,8 +43,8 @@ class NeuralBRDF:
         for start in range(0, n, chunk):
             stop = min(start + chunk, n)
             # The first layer is split over the two input halves to avoid concatenating (N, 6).
-            x = half[start:stop].astype(np.float32) @ k1[:3]
-            x += diff[start:stop].astype(np.float32) @ k1[3:]
+            x = half[start:stop].astype(np.float32, copy=False) @ k1[:3]
+            x += diff[start:stop].astype(np.float32, copy=False) @ k1[3:]
             x += b1
             np.maximum(x, 0.0, out=x)
             x = x @ k2

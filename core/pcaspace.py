@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg.blas import dsyrk as _dsyrk
 
 from . import colour
 from .artifact import ArtifactError, load_npz, save_npz
@@ -391,7 +390,7 @@ class StreamedFit:
         self.cos_weight = merl_grid().cos_product[self.cells].astype(np.float32)
         self.median = np.empty(len(self.cells), dtype=np.float32)
         self.mean = np.empty(len(self.cells), dtype=np.float32)
-        self.gram = np.zeros((3 * self.n, 3 * self.n), order="F")  # upper triangle, filled by dsyrk
+        self.gram = np.zeros((3 * self.n, 3 * self.n))
         self.row_sums = np.zeros(3 * self.n)
         self._added = 0
         self._eigvec = None
@@ -428,13 +427,11 @@ class StreamedFit:
         """Pass 1 over chunk ``index`` (in order): ``values`` (n, m, 3), 1/sr, at the chunk's cells."""
         if index != self._added:
             raise ValueError(f"chunks must be added in order: expected chunk {self._added}, got {index}")
-        centred = self._centred(values, self.chunks[index], first=True)
-        # float64 products in sub-blocks (a float64 copy of the chunk would double its memory); dsyrk
-        # fills the upper triangle only, half the work of a general product.
-        for start in range(0, len(centred), 2048):
-            block = centred[start : start + 2048].astype(np.float64)
-            _dsyrk(1.0, block.T, beta=1.0, c=self.gram, trans=0, overwrite_c=1)
-            self.row_sums += block.sum(axis=0)
+        block = self._centred(values, self.chunks[index], first=True).astype(np.float64)
+        # float64 products: each entry sums a million of them, and the eigenvalues span five orders
+        # of magnitude. (numpy hands block.T @ block to BLAS as a symmetric product.)
+        self.gram += block.T @ block
+        self.row_sums += block.sum(axis=0)
         self._added += 1
 
     def solve(self, names=(), provenance=None) -> PCSpace:
@@ -442,8 +439,6 @@ class StreamedFit:
         if self._added != len(self.chunks):
             raise ValueError(f"pass 1 saw {self._added} of {len(self.chunks)} chunks")
         space, k = self.space, self.space.n_components
-        upper = np.triu(self.gram)
-        self.gram = upper + np.triu(upper, 1).T
         eigval, eigvec = np.linalg.eigh(self.gram)
         order = np.argsort(eigval)[::-1][:k]
         # The sum of each component over the cells is row_sums @ U: the sign rule of _orient without the components.

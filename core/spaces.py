@@ -195,7 +195,8 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # Streamed as the human-rated space is: the library is evaluated chunk by chunk of cells and
     # kept between the two passes in a temporary file, never at all cells in memory.
     fit = StreamedFit(cells, len(materials))
-    with one_blas_thread(), StreamedValues(lambda rows: evaluate_at_cells(materials, cells[rows])) as source:
+    evaluate = lambda rows, part: evaluate_at_cells(materials[part], cells[rows])  # noqa: E731
+    with one_blas_thread(), StreamedValues(evaluate, len(materials)) as source:
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
                                                   "n_materials": len(names)})
         for i, values in source.again(fit.chunks):

@@ -97,7 +97,7 @@ def test_streamed_fit_matches_the_in_memory_fit(small_library, scratch):
     cells, values = small_library
     reference = PCSpace().fit(values, cells)
     fit = StreamedFit(cells, len(values), chunk=3000)  # uneven chunks: 21,000 cells is not a multiple
-    with StreamedValues(lambda rows: values[:, rows], scratch=scratch) as source:
+    with StreamedValues(lambda rows, part: values[part, rows], len(values), scratch=scratch) as source:
         streamed = fit_streamed(source, fit, (), {})
         for i, chunk in source.again(fit.chunks):
             fit.add_components(chunk, i)
