@@ -19,7 +19,7 @@ import numpy as np
 
 from . import nbrdf
 from .grid import merl_grid
-from .pcaspace import MAX_ANGLE_DEG, PCSpace, StreamedFit, basis_cells, cell_chunks
+from .pcaspace import MAX_ANGLE_DEG, PCSpace, StreamedFit, basis_cells
 from .published import affine_fit, best_axis_signs, load_published_L, merl_name
 
 Progress = Callable[[int, int, str], None]

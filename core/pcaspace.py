@@ -56,12 +56,6 @@ def _gram(rows: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
     return gram
 
 
-def _median_rows(weighted: np.ndarray) -> np.ndarray:
-    # Per-cell median over the observations (rows) of ``weighted`` (3n, m): the same value as
-    # np.median(weighted, axis=0), taken on a contiguous transposed copy, which partitions ~1.5x faster.
-    return np.median(np.ascontiguousarray(weighted.T), axis=1).astype(np.float32)
-
-
 def _orient(components: np.ndarray) -> np.ndarray:
     # SVD/eigensolvers return each axis with an arbitrary sign; fix it by the sign of the loading sum.
     return np.where(components.sum(axis=0) < 0, -1.0, 1.0)
@@ -375,8 +369,9 @@ class StreamedFit:
     3. :meth:`add_components` every chunk again, with the same values: its rows of the components.
 
     Precision: values, mapping and components are float32, as in :meth:`PCSpace.fit`. The Gram
-    matrix, row sums, eigen-decomposition and training coefficients are float64: the Gram sums a
-    million products per entry, and the eigenvalues span five orders of magnitude.
+    matrix, row sums, eigen-decomposition and training coefficients are float64: each Gram entry
+    sums a million products (float32 sums would lose ~1e-4 of them), and the fifth eigenvalue is
+    below 1 % of the total variance, so its eigenvector needs the small entries exact.
     """
 
     def __init__(self, cells: np.ndarray, n_materials: int, n_components: int = 5, eps: float = EPS,
