@@ -61,6 +61,7 @@ def agreement_r2(root: Path, artefact: Path) -> list[float]:
 def export_revision(ref: str, folder: Path) -> Path:
     """The files of git revision ``ref`` of this repository, exported into ``folder``."""
     archive = subprocess.run(["git", "-C", str(REPO), "archive", ref], capture_output=True, check=True).stdout
+    folder.mkdir(parents=True, exist_ok=True)
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     return folder
 
