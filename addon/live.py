@@ -28,6 +28,7 @@ from contextlib import contextmanager
 import bpy
 import numpy as np
 
+from ..core import limits
 from ..core import presets as core_presets
 from ..core.controlspace import coordinates
 from ..core.editing import colour_adjusted, edit, slider_targets
@@ -228,6 +229,43 @@ def current_lab(props) -> np.ndarray:
     return np.asarray(props.lab, dtype=np.float64).reshape(N_COMPONENTS, 3)
 
 
+#: Raw ID property on the ``perceptual`` group: 2 once ``hue_shift`` is stored in radians. Files of the
+#: add-on from before that change have no marker and hold degrees (see :func:`migrate_units`).
+UNITS_KEY = "units_version"
+UNITS_VERSION = 2
+
+
+def mark_units(props) -> None:
+    """Record that this material's state is in the current units (``hue_shift`` in radians)."""
+    props[UNITS_KEY] = UNITS_VERSION
+
+
+def migrate_units() -> int:
+    """Convert ``hue_shift`` of materials saved before it was an angle (degrees) to radians; return how many.
+
+    Why: the property used to be a plain float in degrees and is now ``subtype='ANGLE'`` in radians,
+    so an old file's 40 would read as 40 rad. A used state (a space chosen or a Lab stored) without
+    the :data:`UNITS_KEY` marker is such a file: its raw stored value (RNA may clamp it to +-pi) is
+    read as degrees, clamped to ``limits.HUE_SHIFT_DEG``. Written inside :func:`writing`, so nothing
+    is solved and the look (baked from the same hue) stays as it was.
+    """
+    converted = 0
+    for material in bpy.data.materials:
+        props = material.perceptual
+        if material.library is not None:  # linked: read-only here, converted when its own file is opened
+            continue
+        if props.get(UNITS_KEY) is not None or (props.space_kind == 'NONE' and props.get("lab") is None):
+            continue
+        raw = props.get("hue_shift")  # None: never set, the default 0 means the same in both units
+        with writing():
+            if isinstance(raw, (int, float)) and not isinstance(raw, bool) and math.isfinite(raw):
+                low, high = limits.HUE_SHIFT_DEG
+                props.hue_shift = math.radians(min(max(float(raw), low), high))
+                converted += 1
+            mark_units(props)
+    return converted
+
+
 def hue_shift_deg(props) -> float:
     """The hue shift in degrees, as the core takes it (the property is an angle, stored in radians)."""
     return math.degrees(props.hue_shift)
@@ -258,6 +296,7 @@ def write_solution(props, space, lab: np.ndarray, values: dict, reached: bool = 
                    at_boundary: bool = False, status: str = "") -> None:
     """Store a solved state: Lab, sliders (= ``values``, clipped to [0, 1]), ``solved``, report, path point."""
     with writing():
+        mark_units(props)  # every start, preset and solve comes through here
         props.lab = np.asarray(lab, dtype=np.float64).ravel().tolist()
         solved = list(props.solved)
         for i, name in enumerate(ATTRIBUTES):
@@ -447,6 +486,7 @@ def bind_space(material, loaded, kind: str, path: str = "") -> None:
     props = material.perceptual
     space = loaded.space
     with writing():
+        mark_units(props)  # the colour controls can be set before a start is chosen
         props.space_kind = kind
         props.space_path = path if kind == 'FILE' else ""
     from . import start  # deferred: start imports this module
@@ -558,8 +598,10 @@ def after_load() -> None:
     """``load_post``: finish edits saved half-way, and load the file's spaces in the background.
 
     The look itself needs no work: the lookup texture is packed in the .blend. Loading the spaces
-    ahead makes the first slider drag responsive and lets the slice plots appear.
+    ahead makes the first slider drag responsive and lets the slice plots appear. Old units are
+    converted first (:func:`migrate_units`), before anything reads the state.
     """
+    migrate_units()
     _pending.clear()
     _waiting.clear()
     plot.clear()

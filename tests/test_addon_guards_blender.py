@@ -12,6 +12,8 @@ a traceback.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 import blender_helpers
@@ -295,6 +297,32 @@ def _():
     return {"missing": sorted(set(missing)), "checked": checked, "hue_subtype": hue.subtype, "hue_range": [hue.hard_min, hue.hard_max]}
 
 
+# Last: it opens a file, which replaces every material the steps above use.
+@step("old_hue_units")
+def _():
+    live.schedule(mat)  # "guarded_callbacks" left a slider change unsolved: solve it, so nothing is pending
+    live.flush()
+    old, new = mat.copy(), mat.copy()
+    old.name, new.name = "PM Old Hue", "PM New Hue"
+    old.use_fake_user = new.use_fake_user = True  # a material without users is not saved
+    # The old add-on's file: hue_shift a plain float in degrees, no units marker, an edit in a space.
+    old.perceptual["hue_shift"] = 40.0
+    if "units_version" in old.perceptual:
+        del old.perceptual["units_version"]
+    with live.writing():  # the new add-on's state: radians, marked (by the start it was copied from)
+        new.perceptual.hue_shift = math.radians(40.0)
+    before = {m.name: {"lab": list(m.perceptual.lab), "marker": m.perceptual.get("units_version")}
+              for m in (old, new)}
+    blend = os.path.join(root, "old-hue.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    bpy.ops.wm.open_mainfile(filepath=blend)
+    after = {name: {"hue": bpy.data.materials[name].perceptual.hue_shift,
+                    "lab": list(bpy.data.materials[name].perceptual.lab),
+                    "marker": bpy.data.materials[name].perceptual.get("units_version"),
+                    "pending": name in live.pending()} for name in before}
+    return {"before": before, "after": after}
+
+
 bh.emit(result)
 '''
 
@@ -490,6 +518,21 @@ def test_every_property_has_a_description_and_hue_is_an_angle(guards):
     assert d["missing"] == []
     assert d["hue_subtype"] == "ANGLE"
     assert d["hue_range"] == pytest.approx([-3.14159265, 3.14159265], abs=1e-6)  # +-180 degrees in radians
+
+
+# ---------------------------------------------------------------------------------------------
+# Old files
+
+
+def test_a_hue_shift_saved_in_degrees_is_read_as_radians_once(guards):
+    s = steps(guards, "old_hue_units")
+    old, new = s["after"]["PM Old Hue"], s["after"]["PM New Hue"]
+    assert s["before"]["PM Old Hue"]["marker"] is None and s["before"]["PM New Hue"]["marker"] == 2
+    # hue_shift is a float32 property: radians(40) = 0.698 holds to ~4e-8, so 1e-6 says "the same angle".
+    assert old["hue"] == pytest.approx(math.radians(40.0), abs=1e-6) and old["marker"] == 2
+    assert new["hue"] == pytest.approx(math.radians(40.0), abs=1e-6) and new["marker"] == 2  # not converted again
+    for name, state in s["after"].items():  # nothing else moved, nothing to solve
+        assert state["lab"] == pytest.approx(s["before"][name]["lab"], abs=1e-6) and not state["pending"], name
 
 
 def test_no_tracebacks_in_blender_output(guards):
