@@ -57,11 +57,6 @@ def writing():
         _writing -= 1
 
 
-def is_writing() -> bool:
-    """True while this module writes properties back (the callbacks then do nothing)."""
-    return _writing > 0
-
-
 # ------------------------------------------------------------------------------------------------
 # Scheduling
 

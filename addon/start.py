@@ -243,7 +243,7 @@ def start_from_material(material, loaded):
 
 def start_from_file(material, loaded, path: Path) -> str:
     """Start from a MERL ``.binary`` or neural ``.h5`` file, moved into the hull; returns the status line."""
-    from ..core.cli import project_file
+    from ..core.sources import project_file
     from ..core.principled_start import into_hull
 
     space = loaded.space

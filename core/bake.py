@@ -709,7 +709,6 @@ def _principled_starts(target, weight, cos_i, cos_o, cos_h, cos_d, n_starts: int
         vec[3] = (weight * a_f0) @ rhs.sum(axis=1)
         x = np.linalg.lstsq(gram, vec, rcond=None)[0]
         base, level = np.clip(x[:3], 0.0, 1.0), float(np.clip(x[3] / 0.08, 0.0, 1.0))
-        params = {"base_color": base, "metallic": 0.0, "roughness": r, "specular_ior_level": level}
         candidates.append(np.r_[base, 0.0, r, level])
         # Metal: f_c = (base_c (1 - c5) + c5) spec.
         a_m = (1.0 - c5) * spec

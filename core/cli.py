@@ -10,20 +10,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, analytic_space, data, demo, gamut, ratings, similarity, validate
+from . import __version__, analytic_space, data, demo, gamut, limits, ratings, similarity, validate
 from . import report as analysis_report  # cmd_edit has a local named report
-
-
 from .errors import CoreError
 from .errors import UsageError as CliError  # the name the sub-commands raise
-from . import limits
+# The path checks (core/outputs.py, stdlib only, so fetch-data uses them too) and the file sources
+# (core/sources.py, shared with the add-on) are re-exported under the names the sub-commands import.
+from .outputs import not_an_input, not_inside, writable_output  # noqa: F401
+from .sources import load_space as _load_space
+from .sources import project_file
 
 
 # -- checks every command runs before its work ----------------------------------------------------
-# The path checks live in core/outputs.py (stdlib only, so fetch-data uses them too); re-exported here.
-from .outputs import not_an_input, not_inside, writable_output  # noqa: E402,F401
-
-
 def in_range(value, option: str, low=None, high=None, *, integer: bool = False):
     """``value`` if it is a finite number within ``[low, high]`` (either bound may be None); else CliError."""
     import math
@@ -89,64 +87,8 @@ def cmd_build_basis(args) -> int:
 
 
 # -- project ------------------------------------------------------------------------------------
-def _load_space(path):
-    """A PC basis or a whole control space, whichever ``path`` holds."""
-    from .artifact import ArtifactError, peek_kind
-    from .controlspace import KIND as SPACE_KIND
-    from .controlspace import ControlSpace
-    from .pcaspace import PCSpace
-
-    path = Path(path)
-    # Before any open: a FIFO would block the read forever, and a folder is not "no such file".
-    if path.is_dir():
-        raise CliError(f"{path}: is a folder, not a basis or control space (.npz)")
-    if path.exists() and not path.is_file():
-        raise CliError(f"{path}: is not a regular file (a FIFO or device?); pass a basis or control space (.npz)")
-    if not path.exists():
-        raise CliError(f"{path}: no such file; pass a basis (build-basis) or a control space (build-space, "
-                       "build-default)")
-    try:
-        return ControlSpace.load(path) if peek_kind(path) == SPACE_KIND else PCSpace.load(path)
-    except ArtifactError as exc:
-        raise CliError(str(exc)) from exc
-
-
 def _basis(space):
     return getattr(space, "basis", space)
-
-
-def project_file(space, path: Path) -> np.ndarray:
-    """Coefficients (K, 3) of a MERL ``.binary`` or neural ``.h5`` file in ``space``."""
-    from . import merl, nbrdf
-    from .grid import merl_grid
-
-    suffix = path.suffix.lower()
-    if suffix in (".binary", ".h5"):
-        if path.is_dir():
-            raise CliError(f"{path}: is a folder, not a {suffix} file")
-        if path.exists() and not path.is_file():
-            raise CliError(f"{path}: is not a regular file (a FIFO or device?); pass a {suffix} file")
-        if not path.exists():
-            raise CliError(f"{path}: no such file")
-    try:
-        if suffix == ".binary":
-            table = merl.read_binary(path)
-            values = space.cell_values(table.values)
-            known = table.measured.reshape(-1)[space.cells_]
-            return space.project(values, known=known)
-        if suffix == ".h5":
-            g = merl_grid()
-            try:
-                model = nbrdf.load(path)
-            except (KeyError, RuntimeError) as exc:  # h5py's answers to a valid HDF5 file of another layout
-                raise CliError(f"{path}: not a neural BRDF .h5 file, or a damaged one ({exc})") from exc
-            values = model.evaluate_half_diff(g.half[space.cells_], g.diff[space.cells_])
-            return space.project(values)
-    except CoreError:
-        raise
-    except (OSError, ValueError) as exc:
-        raise CliError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from exc
-    raise CliError(f"{path}: unsupported file type {suffix!r}; expected a MERL .binary or a neural .h5 file")
 
 
 def cmd_project(args) -> int:

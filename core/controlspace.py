@@ -13,7 +13,6 @@ a rating study) or ``"predicted"`` (scores computed by a model); every user-faci
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -216,8 +215,3 @@ _MAX_HULL_FACETS = 2_000_000
 def _section(arrays: dict, prefix: str) -> dict:
     start = len(prefix) + 1
     return {k[start:]: v for k, v in arrays.items() if k.startswith(prefix + ".")}
-
-
-def summary_json(space: ControlSpace) -> str:
-    """:meth:`ControlSpace.info` as indented JSON."""
-    return json.dumps(space.info(), indent=1)

@@ -7,7 +7,7 @@ import pytest
 
 from core import analytic as an
 from core import analytic_space as A
-from core.cli import CliError
+from core.errors import CoreError
 from core.grid import merl_grid
 from core.pcaspace import basis_cells
 from core.ratings import ATTRIBUTES
@@ -135,7 +135,7 @@ def test_cli_from_a_space(synthetic_space, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "PC space" in text and "principled" in text and out.is_file()
     args = parser.parse_args(["analytic-functionals", "--library-space", str(tmp_path / "missing.npz")])
-    with pytest.raises(CliError):
+    with pytest.raises(CoreError, match="missing.npz: no such file"):  # printed by cli.main as one line
         args.func(args)
 
 

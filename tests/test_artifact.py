@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from core import artifact
-from core.artifact import ArtifactError, MissingFileError, atomic_path, parse_json, require_regular_file
+from core.artifact import ArtifactError, MissingFileError, parse_json, require_regular_file
 
 REPO = Path(__file__).resolve().parents[1]
 
