@@ -25,25 +25,15 @@ reason when EEVEE cannot render here.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _load_package():
-    """Import the repository as the package ``perceptual_materials`` (addon/ imports the core relatively)."""
-    if "perceptual_materials" in sys.modules:
-        return sys.modules["perceptual_materials"]
-    spec = importlib.util.spec_from_file_location(
-        "perceptual_materials", REPO / "__init__.py", submodule_search_locations=[str(REPO)])
-    package = importlib.util.module_from_spec(spec)
-    sys.modules["perceptual_materials"] = package
-    spec.loader.exec_module(package)
-    return package
+sys.path.insert(0, str(REPO / "tools"))
+# The same import of the repository as the package Blender loads as the validation jobs use.
+from validate_blender import _load_package  # noqa: E402
 
 
 def eevee_engine(bpy) -> str | None:
