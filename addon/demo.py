@@ -34,14 +34,14 @@ import numpy as np
 # Imported here, not inside functions: render_scene.build_scene resets Blender to factory settings,
 # which disables add-ons, so every module the demo needs is loaded before it runs.
 from ..core import __version__ as core_version
-from ..core import data as core_data
-from ..core import hdri as core_hdri
+from ..core.upstream import store as core_data
+from ..core.render import hdri as core_hdri
 from ..core.artifact import ArtifactError, write_bytes_atomic, write_text_atomic
-from ..core.bake import CoefficientBaker
-from ..core.controlspace import ControlSpace, coordinates
-from ..core.editing import slider_path
-from ..core.imagediff import exposure_scale, linear_to_srgb
-from ..core.spaces import build_human_space, load_or_build_default
+from ..core.bake.lobes import CoefficientBaker
+from ..core.space.control import ControlSpace, coordinates
+from ..core.edit.state import slider_path
+from ..core.render.imagediff import exposure_scale, linear_to_srgb
+from ..core.space.build import build_human_space, load_or_build_default
 from . import nodes, render_scene
 
 KIND = "perceptual-materials/fig1-demo"
@@ -135,7 +135,7 @@ def plan_edits(space: ControlSpace, material: str, attribute: str, target: float
     """``steps`` slider positions from the material's start value of ``attribute`` to ``target``.
 
     Step 0 is the unedited material; every step is solved from it, as the add-on solves a dragged
-    slider (:func:`core.editing.slider_path`), so each slider value has one state.
+    slider (:func:`core.edit.state.slider_path`), so each slider value has one state.
     """
     if attribute not in space.attributes:
         raise KeyError(f"unknown attribute {attribute!r}; this space has {', '.join(space.attributes)}")
@@ -158,7 +158,7 @@ def plan_edits(space: ControlSpace, material: str, attribute: str, target: float
 
 
 def find_hdri(name: str | None) -> Path:
-    """A bundled HDRI (``courtyard.exr`` unless ``name`` picks another of :func:`core.hdri.bundled_hdris`)."""
+    """A bundled HDRI (``courtyard.exr`` unless ``name`` picks another of :func:`core.render.hdri.bundled_hdris`)."""
     found = {p.name: p for p in core_hdri.bundled_hdris()}
     wanted = name or DEFAULT_HDRI
     wanted = wanted if wanted.endswith(".exr") else wanted + ".exr"

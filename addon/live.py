@@ -29,10 +29,10 @@ import bpy
 import numpy as np
 
 from ..core import limits
-from ..core import presets as core_presets
-from ..core.controlspace import coordinates
-from ..core.editing import colour_adjusted, edit, slider_targets
-from ..core.ratings import ATTRIBUTES
+from ..core.edit import presets as core_presets
+from ..core.space.control import coordinates
+from ..core.edit.state import colour_adjusted, edit, slider_targets
+from ..core.perception.ratings import ATTRIBUTES
 from . import guard, nodes, plot, session
 from .properties import N_COMPONENTS, N_LAB, PATH_LENGTH
 
@@ -531,7 +531,7 @@ def apply_preset(material, loaded, preset) -> None:
 
 
 def preset_from_state(material, loaded, name: str, description: str = ""):
-    """A :class:`core.presets.Preset` of the material's edit: targets where the sliders left the source."""
+    """A :class:`core.edit.presets.Preset` of the material's edit: targets where the sliders left the source."""
     props = material.perceptual
     space = loaded.space
     source = space.basis.to_lab(space.library_coefficients[space.library_index(props.source)])

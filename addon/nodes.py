@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The "PM Lookup BRDF" shader node group: a baked BRDF (core.bake.Bake) as Blender closures.
+"""The "PM Lookup BRDF" shader node group: a baked BRDF (core.bake.lobes.Bake) as Blender closures.
 
 The group computes ``cos(theta_o) = dot(Incoming, Normal)`` from the Geometry node (Cycles and EEVEE
 both provide them), samples the lookup texture once per closure at ``u = (j + 0.5) / (1 + n)``,
-``v = cos(theta_o)`` (see core/lut.py: the bin centres are the texel centres, so no half-texel offset
+``v = cos(theta_o)`` (see core/bake/lut.py: the bin centres are the texel centres, so no half-texel offset
 is needed; "Extend" clamps grazing and back-facing views to the first and last rows), and sums
 
     Diffuse BSDF (roughness 0, colour = texel 0) + sum_j Glossy BSDF (GGX, roughness r_j, colour = texel j)
@@ -28,7 +28,7 @@ import bpy
 import numpy as np
 
 # Relative import: Blender loads the repository root as a package, so the core is a sibling.
-from ..core.lut import lut_rgba
+from ..core.bake.lut import lut_rgba
 
 GROUP_NAME = "PM Lookup BRDF"
 #: Name of the group node that :func:`assign_to_material` adds to a material.
@@ -63,7 +63,7 @@ def update_lut_image(image: bpy.types.Image, bake) -> None:
     """Write ``bake``'s weights into ``image`` (resizing it if the layout changed) and re-pack it.
 
     The fast path for live editing: no node is touched. The pixels are RGBA float, bottom row first
-    (:func:`core.lut.lut_rgba`). Re-packing keeps the .blend in step with what is displayed; Blender
+    (:func:`core.bake.lut.lut_rgba`). Re-packing keeps the .blend in step with what is displayed; Blender
     packs a float image as a 32-bit OpenEXR (lossless), which takes well under a millisecond here.
     """
     pixels = lut_rgba(bake)

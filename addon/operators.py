@@ -20,7 +20,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 from bpy.types import Operator
 
-from ..core import presets as core_presets
+from ..core.edit import presets as core_presets
 from . import live, session, thumbnail
 from .properties import active_material
 
@@ -182,7 +182,7 @@ not rated by people. Built once on first use (about a minute), then cached"""
             return {'FINISHED'}
 
         def work(job):
-            from ..core.spaces import load_or_build_default
+            from ..core.space.build import load_or_build_default
 
             job.report("loading the built-in space" if path.is_file()
                        else "building the built-in space (about a minute, only once)")
@@ -190,7 +190,7 @@ not rated by people. Built once on first use (about a minute), then cached"""
             job.report("preparing the baker")
             return session.add(space, path)
 
-        # 4 log lines: tabulating, scores, fitting, built (see core.spaces.build_default_space).
+        # 4 log lines: tabulating, scores, fitting, built (see core.space.build.build_default_space).
         _acquire_space(material, "builtin", "Built-in space", 'BUILTIN', work, steps=4)
         self.report({'INFO'}, "Preparing the built-in space in the background")
         return {'FINISHED'}
@@ -206,7 +206,7 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        from ..core import data
+        from ..core.upstream import store as data
 
         material = active_material(context)
         path = session.human_space_path()
@@ -238,7 +238,7 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
             return {'CANCELLED'}
 
         def work(job):
-            from ..core.spaces import build_human_space
+            from ..core.space.build import build_human_space
 
             found = root
             if found is None:
@@ -257,7 +257,7 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
             space.save(path)
             return session.add(space, path)
 
-        # 5 log lines: evaluating, scores, fitting, extending, built (see core.spaces.build_human_space).
+        # 5 log lines: evaluating, scores, fitting, extending, built (see core.space.build.build_human_space).
         _acquire_space(material, "human", "Human-rated space", 'HUMAN', work, steps=5)
         self.report({'INFO'}, "Getting the human-rated space in the background (press Cancel to stop)")
         return {'FINISHED'}
@@ -265,14 +265,14 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
 
 def _local_upstream() -> Path | None:
     """A data root that already holds the public data (no download), or None."""
-    from ..core import data
+    from ..core.upstream import store as data
 
     for cache_dir in (None, session.user_dir("upstream")):
         try:
             return data.resolve_data_dir(_UPSTREAM, cache_dir=cache_dir)
         except (data.DataNotFoundError, OSError, ValueError):
             if os.environ.get(data.ENV_VAR):
-                return None  # an explicit data folder is authoritative (see core.data)
+                return None  # an explicit data folder is authoritative (see core.upstream.store)
     return None
 
 

@@ -15,7 +15,7 @@ from bpy.types import Menu, Panel
 
 # Relative import: Blender loads the repository root as a package, so the core is a sibling
 # sub-package (``bl_ext.<repo>.perceptual_materials.core``), never a top-level ``core``.
-from ..core.ratings import ATTRIBUTE_LABELS
+from ..core.perception.ratings import ATTRIBUTE_LABELS
 from . import live, plot, session, start
 from .operators import preset_files, preset_fit, preset_info, preset_label
 from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material

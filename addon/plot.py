@@ -19,7 +19,7 @@ import bpy
 import bpy.utils.previews
 import numpy as np
 
-from ..core.controlspace import coordinates
+from ..core.space.control import coordinates
 from . import guard
 from .properties import N_COMPONENTS
 

@@ -4,13 +4,13 @@
 State lives on ``Material.perceptual_principled`` (:class:`PerceptualPrincipledProperties`): the 14
 sliders, the Principled parameters they were last solved to (base colour, metallic, roughness,
 specular), the attribute values those parameters are predicted to have, the node being driven and
-the functionals file (:class:`core.analytic_space.AnalyticFunctionals`).
+the functionals file (:class:`core.edit.analytic.AnalyticFunctionals`).
 
 :class:`APPEARANCE_OT_principled_enable` finds the material's Principled BSDF (the one feeding the
 active Material Output, else the first; with none, one is added and wired to an unlinked output;
 a surface driven by another shader is an error), reads its current inputs and loads the
 parameter-space functionals: from the given ``.npz``, or from the cache under the extension's user
-folder, or -- built with :func:`core.analytic_space.build_from_space` from the built-in space -- in a
+folder, or -- built with :func:`core.edit.analytic.build_from_space` from the built-in space -- in a
 background job of :mod:`.session`.
 
 A slider change is solved synchronously in its ``update`` callback: :meth:`PrincipledSpace.edit` on the
@@ -35,7 +35,7 @@ from bpy.props import (
 )
 from bpy.types import Operator, Panel, PropertyGroup
 
-from ..core.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
+from ..core.perception.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
 from . import guard, session
 from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 
@@ -43,7 +43,7 @@ from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 SPECULAR_SOCKETS = ("Specular IOR Level", "Specular")  # Blender 4+, then Blender 3
 _PRINCIPLED = "ShaderNodeBsdfPrincipled"
 
-_loaded: dict[str, object] = {}  # resolved path -> core.analytic_space.PrincipledSpace
+_loaded: dict[str, object] = {}  # resolved path -> core.edit.analytic.PrincipledSpace
 _writing = 0  # > 0 while this module writes sliders itself (their callbacks must not solve)
 #: Seconds the last slider solve took (edit + node write); for the panel and the tests.
 last_latency_s = 0.0
@@ -64,7 +64,7 @@ def _key(path) -> str:
 
 def load_functionals(path):
     """The Principled space of the artefact at ``path`` (cached per session); raises ``SpaceError``."""
-    from ..core.analytic_space import PrincipledSpace
+    from ..core.edit.analytic import PrincipledSpace
     from ..core.artifact import ArtifactError
 
     key = _key(path)
@@ -345,11 +345,11 @@ def _build_in_background(material_name: str, node_name: str, path: Path) -> None
     builtin = session.builtin_space_path()
 
     def work(job):
-        from ..core.analytic_space import build_from_space
+        from ..core.edit.analytic import build_from_space
 
         loaded = session.cached(builtin)
         if loaded is None:
-            from ..core.spaces import load_or_build_default
+            from ..core.space.build import load_or_build_default
 
             job.report("loading the built-in space" if builtin.is_file()
                        else "building the built-in space (about a minute, only once)")

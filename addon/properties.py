@@ -32,7 +32,7 @@ from bpy.props import (
 from bpy.types import PropertyGroup
 
 from ..core import limits
-from ..core.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
+from ..core.perception.ratings import ATTRIBUTE_LABELS, ATTRIBUTE_TOOLTIPS, ATTRIBUTES
 from . import guard
 
 #: The sliders as the paper groups them: (panel heading, attribute keys).

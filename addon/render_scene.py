@@ -1,13 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The Cycles scene that ``core/render.py`` renders in numpy: a sphere (or tilted plane) under an HDRI.
+"""The Cycles scene that ``core/render/reference.py`` renders in numpy: a sphere (or tilted plane) under an HDRI.
 
-Everything here is chosen so that a Cycles render and :func:`core.render.render` agree pixel for
+Everything here is chosen so that a Cycles render and :func:`core.render.reference.render` agree pixel for
 pixel up to Monte Carlo noise:
 
 - World: Environment Texture (equirectangular, Linear interpolation, default vector = the ray
   direction) -> Background (strength 1) -> World Output; no lights. Cycles' world frame is z-up and
-  its equirectangular mapping is the one documented in :mod:`core.hdri`.
-- Camera: :class:`core.render.Camera` -- at ``(0, -distance, 0)``, rotation ``(pi/2, 0, 0)``, so it
+  its equirectangular mapping is the one documented in :mod:`core.render.hdri`.
+- Camera: :class:`core.render.reference.Camera` -- at ``(0, -distance, 0)``, rotation ``(pi/2, 0, 0)``, so it
   looks along +y with +z up; horizontal sensor fit; orthographic ``ortho_scale`` or perspective
   ``angle``. Gaussian pixel filter of width 0.01 px: samples go through the pixel centre as in numpy.
 - Object: a smooth-shaded UV sphere of radius 1 (256 x 128 segments: its interpolated normals and
@@ -31,8 +31,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core import hdri
-from ..core.render import SHAPES, Camera
+from ..core.render import hdri
+from ..core.render.reference import SHAPES, Camera
 
 __all__ = [
     "OBJECT_NAME",
@@ -67,7 +67,7 @@ def _world(hdri_path: str | os.PathLike, strength: float = 1.0) -> bpy.types.Wor
     tree = _node_tree(world)
     env = tree.nodes.new("ShaderNodeTexEnvironment")
     env.image = bpy.data.images.load(str(hdri_path), check_existing=True)
-    # Raw values, no colour-space conversion: Cycles then sees exactly what core.hdri.read_exr reads,
+    # Raw values, no colour-space conversion: Cycles then sees exactly what core.render.hdri.read_exr reads,
     # whatever the scene's working space (the bundled HDRIs are Linear Rec.709, the default one).
     env.image.colorspace_settings.name = "Non-Color"
     env.projection = "EQUIRECTANGULAR"
@@ -126,7 +126,7 @@ def _sphere_mesh(segments: int = SPHERE_SEGMENTS, rings: int = SPHERE_RINGS) -> 
 
 
 def _plane_mesh(tilt: float, size: float) -> bpy.types.Mesh:
-    # The same axes as core.render._plane_axes: normal (0, -cos t, sin t), in-plane x and (0, sin t, cos t).
+    # The same axes as core.render.reference._plane_axes: normal (0, -cos t, sin t), in-plane x and (0, sin t, cos t).
     c, s, h = math.cos(tilt), math.sin(tilt), 0.5 * size
     ax, ay = np.array([1.0, 0.0, 0.0]), np.array([0.0, s, c])
     corners = [tuple(h * (i * ax + j * ay)) for i, j in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
@@ -153,7 +153,7 @@ def build_scene(
     """Reset Blender to an empty factory state and build the reference scene; return the scene.
 
     ``hdri_path``: equirectangular EXR for the world. ``resolution``: ``width`` or ``(width, height)``
-    in pixels, used when ``camera`` (a :class:`core.render.Camera`) is None; a camera brings its own.
+    in pixels, used when ``camera`` (a :class:`core.render.reference.Camera`) is None; a camera brings its own.
     ``samples`` per pixel, noise ``seed``; ``shape`` is ``"sphere"`` or ``"plane"`` (with
     ``plane_tilt`` radians and side ``plane_size``). ``threads``: CPU threads, 0 for all.
     The object (named :data:`OBJECT_NAME`) has no material yet: see :func:`assign_material`.
@@ -244,9 +244,9 @@ def glossy_material(roughness: float, color=(1.0, 1.0, 1.0), distribution: str =
 
     ``distribution`` "GGX" is single-scattering GGX with height-correlated Smith masking and the
     colour as a constant (angle-independent) reflectance -- exactly
-    ``core.analytic.Microfacet("ggx", roughness**2, Constant(color))``. Blender 5.0's default is
+    ``core.brdf.analytic.Microfacet("ggx", roughness**2, Constant(color))``. Blender 5.0's default is
     "MULTI_GGX" (energy-compensated), which adds the multiple-scattering energy lost at high roughness.
-    Roughness 0 is a perfect mirror (:func:`core.render.render_mirror`).
+    Roughness 0 is a perfect mirror (:func:`core.render.reference.render_mirror`).
     """
     mat, bsdf = _bsdf_material(f"PM Glossy {distribution} {roughness:g}", "ShaderNodeBsdfGlossy")
     bsdf.distribution = distribution
@@ -257,7 +257,7 @@ def glossy_material(roughness: float, color=(1.0, 1.0, 1.0), distribution: str =
 
 
 def diffuse_material(color=(0.8, 0.8, 0.8)) -> bpy.types.Material:
-    """A Diffuse BSDF material with roughness 0: Lambertian ``color / pi`` (``core.analytic.Lambertian``)."""
+    """A Diffuse BSDF material with roughness 0: Lambertian ``color / pi`` (``core.brdf.analytic.Lambertian``)."""
     mat, bsdf = _bsdf_material("PM Diffuse", "ShaderNodeBsdfDiffuse")
     bsdf.inputs["Color"].default_value = _rgba(color)
     bsdf.inputs["Roughness"].default_value = 0.0  # > 0 would be Oren-Nayar
@@ -286,7 +286,7 @@ def render_to_array(scene: bpy.types.Scene | None = None) -> np.ndarray:
     """Render ``scene`` with Cycles and return its linear RGB as float32 ``(H, W, 3)``, top row first.
 
     The render is written to a 32-bit float EXR in a temporary folder and read back with
-    :func:`core.hdri.read_exr` (or :func:`read_exr_with_blender` without OpenEXR): in background
+    :func:`core.render.hdri.read_exr` (or :func:`read_exr_with_blender` without OpenEXR): in background
     mode the Render Result has no readable pixels.
     """
     scene = bpy.context.scene if scene is None else scene

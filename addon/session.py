@@ -3,11 +3,11 @@
 
 A control space is a ~40 MB file that takes a second or two to load (and the built-in one about a
 minute to build the first time), so loaded spaces are cached here, keyed by their resolved path,
-together with the :class:`core.bake.CoefficientBaker` that live editing needs.
+together with the :class:`core.bake.lobes.CoefficientBaker` that live editing needs.
 
 Where spaces live: the built-in one under
 ``bpy.utils.extension_path_user(<extension>, path="spaces")`` (named by the code and predictor
-versions it depends on, see :func:`core.spaces.default_space_path`), the human-rated one beside it
+versions it depends on, see :func:`core.space.build.default_space_path`), the human-rated one beside it
 as ``human-space.npz``; a space from a file is used where it is.
 
 Jobs: slow work (building the built-in space, downloading the public data and building the
@@ -31,8 +31,8 @@ import bpy
 import numpy as np
 
 from ..core.artifact import ArtifactError
-from ..core.controlspace import KIND as SPACE_KIND
-from ..core.controlspace import ControlSpace
+from ..core.space.control import KIND as SPACE_KIND
+from ..core.space.control import ControlSpace
 from . import guard
 
 #: The extension's package (``bl_ext.<repo>.<id>``): this module is ``<package>.addon.session``.
@@ -80,7 +80,7 @@ def builtin_space_path() -> Path:
     """
     global _builtin_path
     if _builtin_path is None:
-        from ..core.spaces import default_space_path
+        from ..core.space.build import default_space_path
 
         _builtin_path = default_space_path(user_dir("spaces"))
     return _builtin_path
@@ -111,7 +111,7 @@ class LoadedSpace:
     """A control space ready for live editing: the space, its baker, its file and fingerprint."""
 
     space: ControlSpace
-    baker: object  # core.bake.CoefficientBaker
+    baker: object  # core.bake.lobes.CoefficientBaker
     path: Path
     fingerprint: str
 
@@ -134,7 +134,7 @@ def load(path) -> LoadedSpace:
 
     Thread-safe, and called from job threads: it touches no ``bpy`` data.
     """
-    from ..core.bake import CoefficientBaker
+    from ..core.bake.lobes import CoefficientBaker
 
     path = Path(path)
     key = _key(path)
@@ -203,7 +203,7 @@ def peek(path) -> dict:
 
 def add(space: ControlSpace, path) -> LoadedSpace:
     """Put an already built ``space`` (saved at ``path``) into the cache and return it."""
-    from ..core.bake import CoefficientBaker
+    from ..core.bake.lobes import CoefficientBaker
 
     loaded = LoadedSpace(space, CoefficientBaker(space.basis), Path(path), space.fingerprint())
     with _load_lock:
@@ -416,7 +416,7 @@ class Job:
         except JobCancelled as exc:
             self.error, self.cancelled = str(exc), True
         except Exception as exc:  # shown in the panel (traceback in debug mode), never raised into Blender
-            from ..core.data import DownloadCancelled
+            from ..core.upstream.store import DownloadCancelled
 
             self.cancelled = isinstance(exc, DownloadCancelled)
             self.error = f"{self.label}: {guard.message(exc, self.label)}"

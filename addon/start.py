@@ -7,7 +7,7 @@ material (:func:`wait_for_choice`, called by :func:`.live.bind_space`): the pane
 
 *Start from This Material* (:class:`APPEARANCE_OT_start_from_material`) reads the material's Principled
 BSDF (:func:`read_principled`: Base Color, Metallic, Roughness, IOR, Specular IOR Level and Tint, Coat and
-Sheen), hands the values to :func:`core.principled_start.start_from_principled` -- which tabulates them,
+Sheen), hands the values to :func:`core.edit.principled.start_from_principled` -- which tabulates them,
 projects them into the space and moves them to the nearest point inside the hull -- and starts the
 sliders there through :func:`.live.start_at`. Where an input is driven by a link it says what it used:
 the average colour (or value) of an image texture, the value of an RGB / Value node, else the socket's
@@ -36,7 +36,7 @@ from .properties import active_material
 #: Custom property of the material: JSON of the last start made from the material or a file.
 START_PROPERTY = live.START_PROPERTY
 _PRINCIPLED = "ShaderNodeBsdfPrincipled"
-#: (field of core.principled_start.PrincipledInputs, socket names tried in order, is a colour).
+#: (field of core.edit.principled.PrincipledInputs, socket names tried in order, is a colour).
 _SOCKETS = (
     ("base_color", ("Base Color",), True),
     ("metallic", ("Metallic",), False),
@@ -228,7 +228,7 @@ def _set_comparison(material, start) -> None:
 
 def start_from_material(material, loaded):
     """Start ``material``'s edit from its own Principled BSDF; returns the core ``Start`` (raises ValueError)."""
-    from ..core.principled_start import start_from_principled
+    from ..core.edit.principled import start_from_principled
 
     values, notes = read_principled(material)
     start = start_from_principled(loaded.space, values)
@@ -243,8 +243,8 @@ def start_from_material(material, loaded):
 
 def start_from_file(material, loaded, path: Path) -> str:
     """Start from a MERL ``.binary`` or neural ``.h5`` file, moved into the hull; returns the status line."""
-    from ..core.sources import project_file
-    from ..core.principled_start import into_hull
+    from ..core.space.sources import project_file
+    from ..core.edit.principled import into_hull
 
     space = loaded.space
     lab, distance = into_hull(space, space.basis.to_lab(project_file(space.basis, Path(path))))

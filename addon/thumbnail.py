@@ -158,7 +158,7 @@ def set_preview(material: bpy.types.Material, rgba: np.ndarray) -> None:
 def comparison_rgba(original: np.ndarray, start: np.ndarray, mask: np.ndarray, gap: int = 2) -> np.ndarray:
     """Side-by-side before / after thumbnail: RGBA (h, 2 w + gap, 4) float32, bottom row first (as previews want).
 
-    ``original`` and ``start`` are linear renders (h, w, 3), top row first (:mod:`core.render`), of the
+    ``original`` and ``start`` are linear renders (h, w, 3), top row first (:mod:`core.render.reference`), of the
     material and of its start in the space; ``mask`` (h, w) marks the sphere (transparent elsewhere). Both
     are exposed alike (the brighter's 99th-percentile luminance to 1) and sRGB-encoded, so a difference in
     brightness shows.

@@ -1,16 +1,16 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Cycles renders for ``python -m core validate``: the baked node group and the Principled baseline.
 
-The core (``core/validate.py``, no bpy) writes a job list (JSON, kind
+The core (``core/render/validate.py``, no bpy) writes a job list (JSON, kind
 ``perceptual-materials-validation-jobs``) and runs ``tools/validate_blender.py`` on it, which calls
 :func:`render_jobs` here. Each job names an HDRI, a material -- a lookup texture written by
-``core.lut.write_lut`` (``"lut"``) or Principled parameters from ``core.bake.fit_principled``
+``core.bake.lut.write_lut`` (``"lut"``) or Principled parameters from ``core.bake.lobes.fit_principled``
 (``"params"``) -- a seed and an output EXR path. The scene is :func:`.render_scene.build_scene`'s (sphere
 under the HDRI, the same camera as the numpy reference, Cycles CPU, 1 bounce, Gaussian 0.01 px filter,
 view "Standard", opaque film), built once per HDRI; materials are swapped on the persistent scene.
 
 Principled BSDF (Blender 5.0 sockets): ``Base Color``, ``Metallic``, ``Roughness`` and ``Specular IOR
-Level`` from the fit; everything the fitted model (``core.bake.principled_brdf``) lacks is switched off:
+Level`` from the fit; everything the fitted model (``core.bake.lobes.principled_brdf``) lacks is switched off:
 distribution "GGX" (single scatter; 5.0's default "Multiscatter GGX" adds energy at high roughness),
 ``Subsurface Weight``, ``Coat Weight``, ``Sheen Weight``, ``Transmission Weight``, ``Emission Strength``,
 ``Thin Film Thickness``, ``Anisotropic`` and ``Diffuse Roughness`` (Oren-Nayar) 0, ``IOR`` 1.5 (the
@@ -25,8 +25,8 @@ from pathlib import Path
 
 import bpy
 
-from ..core.lut import read_lut
-from ..core.render import Camera
+from ..core.bake.lut import read_lut
+from ..core.render.reference import Camera
 from . import nodes
 from . import render_scene as rs
 
@@ -52,7 +52,7 @@ PRINCIPLED_OFF = {
 
 
 def principled_material(params: dict, name: str = "PM Principled") -> bpy.types.Material:
-    """A material whose surface is one Principled BSDF with ``params`` (``core.bake.fit_principled``'s dict).
+    """A material whose surface is one Principled BSDF with ``params`` (``core.bake.lobes.fit_principled``'s dict).
 
     ``base_color`` (linear RGB in [0, 1]), ``metallic``, ``roughness`` (alpha = roughness^2) and
     ``specular_ior_level`` go to the sockets of the same names; distribution "GGX"; subsurface, coat,
@@ -108,7 +108,7 @@ def render_exr(scene: bpy.types.Scene, path: str | os.PathLike) -> None:
 def render_jobs(manifest: dict, progress=None) -> dict:
     """Render every job of a validation job list (see the module docstring); return timings.
 
-    ``manifest``: ``kind``/``format_version`` (checked), ``camera`` (``core.render.Camera`` fields),
+    ``manifest``: ``kind``/``format_version`` (checked), ``camera`` (``core.render.reference.Camera`` fields),
     ``hdris`` {name: EXR path}, ``samples``, ``threads`` and ``jobs`` [{``id``, ``hdri``, ``material``,
     ``kind`` ("bake" or "principled"), ``lut`` or ``params``, ``seed``, ``out``}]. ``progress(message)``
     is called after each render. Returns ``{"timings": {...}, "n_renders": int, "blender": version}``.

@@ -24,8 +24,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core import analytic, data  # noqa: E402
-from core.bake import (  # noqa: E402
+from core.brdf import analytic
+from core.upstream import store as data  # noqa: E402
+from core.bake.lobes import (  # noqa: E402
     DEFAULT_STRIDE,
     BakeBasis,
     CoefficientBaker,
@@ -33,9 +34,9 @@ from core.bake import (  # noqa: E402
     fit,
     fit_principled,
 )
-from core.grid import merl_grid  # noqa: E402
-from core.lut import lut_rgba  # noqa: E402
-from core.pcaspace import PCSpace, basis_cells  # noqa: E402
+from core.brdf.grid import merl_grid  # noqa: E402
+from core.bake.lut import lut_rgba  # noqa: E402
+from core.space.pca import PCSpace, basis_cells  # noqa: E402
 
 
 def _median_ms(fn, repeat: int) -> float:
@@ -83,7 +84,7 @@ def _quality(n: int, stride: int) -> None:
     g = merl_grid()
     basis = BakeBasis(cells=basis_cells(), stride=stride)
     if os.environ.get(data.ENV_VAR):
-        from core import nbrdf
+        from core.brdf import neural as nbrdf
 
         folder = data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf"
         files = nbrdf.list_materials(folder)
@@ -122,7 +123,7 @@ def main() -> int:
 
     start = time.perf_counter()
     if os.environ.get(data.ENV_VAR):
-        from core.basis import build_from_nbrdf
+        from core.space.basis import build_from_nbrdf
 
         space = build_from_nbrdf(data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf")
         label = "real basis (100 neural MERL reconstructions)"

@@ -16,9 +16,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core import data  # noqa: E402
-from core.basis import evaluate_nbrdf_folder  # noqa: E402
-from core.pcaspace import PCSpace, basis_cells  # noqa: E402
+from core.upstream import store as data  # noqa: E402
+from core.space.basis import evaluate_nbrdf_folder  # noqa: E402
+from core.space.pca import PCSpace, basis_cells  # noqa: E402
 
 
 def _median_time(fn, repeat: int) -> float:

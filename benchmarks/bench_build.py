@@ -68,15 +68,15 @@ def export_revision(ref: str, folder: Path) -> Path:
 
 def _load(path: Path):
     from core.artifact import peek_kind
-    from core.controlspace import KIND, ControlSpace
-    from core.pcaspace import PCSpace
+    from core.space.control import KIND, ControlSpace
+    from core.space.pca import PCSpace
 
     return ControlSpace.load(path) if peek_kind(path) == KIND else PCSpace.load(path)
 
 
 def compare(old_path: Path, new_path: Path) -> dict:
     """Largest differences between two artefacts of the same step (absolute, in each quantity's units)."""
-    from core.controlspace import coordinates
+    from core.space.control import coordinates
 
     old, new = _load(old_path), _load(new_path)
     ob, nb = getattr(old, "basis", old), getattr(new, "basis", new)

@@ -19,10 +19,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.controlspace import ControlSpace, coordinates  # noqa: E402
-from core.editing import edit  # noqa: E402
-from core.predictor import load_default, statistic_cells  # noqa: E402
-from core.spaces import build_default_space  # noqa: E402
+from core.space.control import ControlSpace, coordinates  # noqa: E402
+from core.edit.state import edit  # noqa: E402
+from core.perception.predictor import load_default, statistic_cells  # noqa: E402
+from core.space.build import build_default_space  # noqa: E402
 
 
 def main() -> int:

@@ -60,10 +60,10 @@ def main(argv=None) -> int:
 
     _load_package()
     from perceptual_materials.addon import nodes, render_scene
-    from perceptual_materials.core import hdri, imagediff
-    from perceptual_materials.core.bake import CoefficientBaker
-    from perceptual_materials.core.controlspace import ControlSpace
-    from perceptual_materials.core.render import Camera, trace
+    from perceptual_materials.core.render import hdri, imagediff
+    from perceptual_materials.core.bake.lobes import CoefficientBaker
+    from perceptual_materials.core.space.control import ControlSpace
+    from perceptual_materials.core.render.reference import Camera, trace
 
     engine = eevee_engine(bpy)
     if engine is None:

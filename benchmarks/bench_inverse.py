@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.controlspace import ControlSpace, coordinates  # noqa: E402
-from core.inverse import objective, solve, solve_slsqp  # noqa: E402
+from core.space.control import ControlSpace, coordinates  # noqa: E402
+from core.edit.inverse import objective, solve, solve_slsqp  # noqa: E402
 
 
 def problems(space: ControlSpace, n: int, seed: int = 0):

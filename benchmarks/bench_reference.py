@@ -4,13 +4,13 @@
     MATERIAL_APPEARANCE_DATA=../shared/upstream python benchmarks/bench_reference.py   # builds the basis (~3 min, 5 GB)
 
 For each material, under the HDRIs, at the validation's resolution (64 x 64) and the material's quadrature level
-(:func:`core.validate.reference_height`), renders what validate renders per (material, HDRI) -- the
+(:func:`core.render.validate.reference_height`), renders what validate renders per (material, HDRI) -- the
 reference (the tabulated BRDF, nearest MERL cell) and the bake by the same quadrature (the report's
 ``quadrature`` check) -- twice in this process:
 
 - old: the quadrature as it was before the sweep was made lean (a frozen copy below, with
-  :func:`core.grid.lookup` as the MERL BRDF), once per BRDF;
-- new: :func:`core.validate.render_references`, both BRDFs and all HDRIs on one set of quadrature
+  :func:`core.brdf.grid.lookup` as the MERL BRDF), once per BRDF;
+- new: :func:`core.render.validate.render_references`, both BRDFs and all HDRIs on one set of quadrature
   nodes (the BRDF values are computed once and shared by the HDRIs), as validate's workers run it.
 
 Prints CPU seconds (``time.process_time``: this process only, so other programs on a shared machine
@@ -31,15 +31,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core import grid, hdri, imagediff  # noqa: E402
-from core import render as render_mod  # noqa: E402
-from core import validate as v  # noqa: E402
-from core.validate import _directions, _frames, _Pyramid, _row_solid_angles  # noqa: E402,F401
+from core.brdf import grid
+from core.render import hdri
+from core.render import imagediff  # noqa: E402
+from core.render import reference as render_mod  # noqa: E402
+from core.render import validate as v  # noqa: E402
+from core.render.validate import _directions, _frames, _Pyramid, _row_solid_angles  # noqa: E402,F401
 
 BASE_HEIGHT, CONE = v.BASE_HEIGHT, v.CONE
 
 
-# The old path, frozen: core/validate.py's render_reference before the lean sweep (commit 8739afd).
+# The old path, frozen: core/render/validate.py's render_reference before the lean sweep (commit 8739afd).
 def old_render_reference(
     brdf,
     env: np.ndarray,
@@ -153,13 +155,13 @@ def main(argv=None) -> int:
     parser.add_argument("--no-old", action="store_true", help="time the new path only")
     args = parser.parse_args(argv)
 
-    from core.pcaspace import PCSpace
+    from core.space.pca import PCSpace
 
     if args.basis is not None:
         space = PCSpace.load(args.basis)
     else:
-        from core import data
-        from core.basis import build_from_nbrdf
+        from core.upstream import store as data
+        from core.space.basis import build_from_nbrdf
 
         space = build_from_nbrdf(data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf")
     cases = v.merl_cases(space, v.select_materials(space.training_names_, args.materials))

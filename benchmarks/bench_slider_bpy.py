@@ -72,7 +72,7 @@ def main() -> int:
     if args.space:
         path = Path(args.space)
     else:
-        from perceptual_materials.core.spaces import default_space_path, load_or_build_default
+        from perceptual_materials.core.space.build import default_space_path, load_or_build_default
 
         folder = Path(tempfile.gettempdir()) / "perceptual-materials-bench"
         folder.mkdir(exist_ok=True)

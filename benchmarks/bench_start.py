@@ -3,10 +3,10 @@
 """Start from a Principled material: how close the start is, and how long until the first slider result.
 
 For five Principled materials (a red plastic, a rough metal, a fabric-like sheen, a coated paint and a
-near-black) this runs what *Start from This Material* runs (:func:`core.principled_start.start_from_principled`:
+near-black) this runs what *Start from This Material* runs (:func:`core.edit.principled.start_from_principled`:
 tabulate at the basis cells, project, move into the hull, 32 x 32 match renders) and then one slider move
-(+0.2 on Glossy, or -0.2 where that would leave [0, 1]) through :func:`core.editing.edit` and the bake of
-the result (:class:`core.bake.CoefficientBaker`), as the add-on does on the first slider change. Prints,
+(+0.2 on Glossy, or -0.2 where that would leave [0, 1]) through :func:`core.edit.state.edit` and the bake of
+the result (:class:`core.bake.lobes.CoefficientBaker`), as the add-on does on the first slider change. Prints,
 per material: the start's mean CIEDE2000 against the Principled render (and the projection's before the
 hull), how far the hull moved it, the wall and CPU seconds of each step, and the time to the first
 slider result (start + solve + bake). Blender's own overhead (reading the node, writing the texture) is
@@ -25,10 +25,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from core.bake import CoefficientBaker  # noqa: E402
-from core.controlspace import ControlSpace, coordinates  # noqa: E402
-from core.editing import edit  # noqa: E402
-from core.principled_start import start_from_principled  # noqa: E402
+from core.bake.lobes import CoefficientBaker  # noqa: E402
+from core.space.control import ControlSpace, coordinates  # noqa: E402
+from core.edit.state import edit  # noqa: E402
+from core.edit.principled import start_from_principled  # noqa: E402
 
 MATERIALS = {
     "red plastic": {"base_color": [0.6, 0.03, 0.03], "roughness": 0.25},
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     if args.space is not None:
         space = ControlSpace.load(args.space)
     else:
-        from core.spaces import load_or_build_default
+        from core.space.build import load_or_build_default
 
         space = load_or_build_default(Path("out/cache"), log=lambda m: print(m, file=sys.stderr))
     print(f"space: {space.label}")
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
         print(f"{'':18s} steps: {steps}" + (f"; notes: {'; '.join(start.notes)}" if start.notes else ""))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {peak:.0f} MB. dE: mean CIEDE2000 over a 32 x 32 sphere under the synthetic studio "
-          "(core.principled_start.studio_environment), start vs the Principled BRDF itself.")
+          "(core.edit.principled.studio_environment), start vs the Principled BRDF itself.")
     return 0
 
 

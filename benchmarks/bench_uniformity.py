@@ -6,16 +6,16 @@
 1. Coordinate steps. For every material of the space's library and every attribute, the slider goes
    from the material's own value to 0.9 and, separately, to 0.1 in ``--steps`` equal slider steps,
    each state solved as the add-on solves it (from the start material, no holds;
-   :func:`core.editing.slider_path`; ``--chained`` solves each step from the previous one instead, as
+   :func:`core.edit.state.slider_path`; ``--chained`` solves each step from the previous one instead, as
    the add-on did before). Per path: the largest coordinate step (L / 100 units, Euclidean in 5-D)
    over the median one. Paths shorter than 0.05 on the slider scale are skipped (their steps are
    solver noise) and counted. Also the Fig. 1 demo path (red-fabric, red-fabric2 on a human-rated
    space: metallic from its value to 0.9 in 4 steps).
 2. Fig. 10. On ``--sample`` paths drawn at random (seeded), every state is rendered with the numpy
-   reference renderer (:func:`core.render.render`: a sphere under the bundled courtyard HDRI at
+   reference renderer (:func:`core.render.reference.render`: a sphere under the bundled courtyard HDRI at
    ``--resolution`` pixels, nearest-cell lookup of the 5-PC reconstruction), and so is linear
    interpolation of the PC coefficients between the same two end points in as many steps. Step size =
-   mean CIEDE2000 (:func:`core.imagediff.ciede2000`, one exposure per path: the start's) over the
+   mean CIEDE2000 (:func:`core.render.imagediff.ciede2000`, one exposure per path: the start's) over the
    eroded sphere between consecutive renders; evenness = coefficient of variation (std / mean) of the
    step sizes. Reported: both CVs and the fraction of paths where the attribute path is more even.
 3. Gradients: |grad| of each normalised functional at each library material, the library median
@@ -38,10 +38,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core import hdri, imagediff  # noqa: E402
-from core.controlspace import ControlSpace, coordinates  # noqa: E402
-from core.editing import slider_path  # noqa: E402
-from core.render import Camera, merl_brdf, render  # noqa: E402
+from core.render import hdri
+from core.render import imagediff  # noqa: E402
+from core.space.control import ControlSpace, coordinates  # noqa: E402
+from core.edit.state import slider_path  # noqa: E402
+from core.render.reference import Camera, merl_brdf, render  # noqa: E402
 
 ENDS = (0.9, 0.1)
 MIN_PATH = 0.05  # slider units: shorter paths are skipped (steps of < 0.00625 are solver noise)
@@ -145,7 +146,7 @@ def fig10(space: ControlSpace, paths: list[dict], n: int, sample: int, resolutio
 
 def render_mask(camera: Camera) -> np.ndarray:
     """The sphere's pixel mask (H, W) for ``camera``."""
-    from core.render import trace
+    from core.render.reference import trace
 
     return trace(camera, "sphere")[0]
 

@@ -1,28 +1,19 @@
 """Perceptual control space for measured BRDFs (Serrano et al. 2016), Blender-independent core.
 
-Pure numpy/scipy; never imports bpy. Modules, one job each:
+Pure numpy/scipy; never imports bpy. Sub-packages follow the pipeline, each importing only from those
+before it (tests/test_layers.py checks this):
 
-- ``grid``: the MERL half/difference-angle grid and its geometry.
-- ``merl``: reading and writing MERL ``.binary`` tables.
-- ``nbrdf``: evaluating the neural MERL reconstructions (Sztrajman et al. 2021).
-- ``analytic``: analytic BRDF models tabulated on the MERL grid.
-- ``pcaspace``: the log-relative principal-component space (Nielsen et al. 2015).
-- ``colour``: the paper's CIELab transform of per-PC RGB coefficient triples.
-- ``basis``: building the PC space from the neural MERL reconstructions; agreement with the paper.
-- ``published``: the authors' published coordinates and numbers.
-- ``ratings``: mean opinion scores from the raw surveys; the ratings table format.
-- ``functionals``: RBF networks from coordinates to attributes (Sec. 5.1).
-- ``hull``: the convex hull of real materials, sampling inside it, the database extension (Sec. 3.2).
-- ``inverse``, ``editing``: from attribute targets to coordinates (Sec. 5.2); colour edits.
-- ``controlspace``, ``spaces``: the control space artefact; building the human-rated and default spaces.
-- ``library``, ``predictor``: the offline default's analytic library and its predicted scores.
-- ``presets``: versioned edit recipes.
-- ``bake``, ``lut``: a tabulated BRDF as diffuse + fixed-roughness GGX lobes weighted by view angle; its
-  lookup-texture file.
-- ``render``, ``hdri``, ``imagediff``: the numpy reference renderer matching Cycles, EXR environment maps,
-  CIEDE2000 image differences and contact sheets.
-- ``data``: locating (and, when allowed, downloading) the public upstream data.
-- ``cli``: ``python -m core ...``.
+- base modules: ``errors`` (the one exception hierarchy), ``artifact`` (versioned files, atomic writes,
+  readers that check sizes first), ``outputs`` (output-path checks), ``limits`` (the colour controls' bounds).
+- ``brdf``: the MERL grid, MERL files, neural and analytic BRDF models, colour, the analytic library.
+- ``upstream``: locating, verifying and downloading the public data; the authors' published numbers.
+- ``perception``: survey ratings and mean opinion scores, RBF functionals, the attribute predictor.
+- ``space``: the log-relative PC space, its basis, the hull of real materials, control spaces.
+- ``edit``: the inverse solve, edit state and colour, presets, gamut guidance, similarity, analytic spaces.
+- ``bake``: a tabulated BRDF as shader lobes; the lookup-texture file.
+- ``render``: the numpy reference renderer, HDRIs, image differences, validation against Cycles.
+- ``report``: the paper's figures from the data; the headless PCA demo.
+- ``cli``: ``python -m core ...``, the top layer.
 """
 
 __version__ = "0.1.0"

@@ -10,15 +10,23 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, analytic_space, data, demo, gamut, limits, ratings, similarity, validate
-from . import report as analysis_report  # cmd_edit has a local named report
+from . import __version__
+from .edit import analytic as analytic_space
+from .upstream import store as data
+from .report import demo
+from .edit import gamut
+from . import limits
+from .perception import ratings
+from .edit import similarity
+from .render import validate
+from .report import paper as analysis_report  # cmd_edit has a local named report
 from .errors import CoreError
 from .errors import UsageError as CliError  # the name the sub-commands raise
 # The path checks (core/outputs.py, stdlib only, so fetch-data uses them too) and the file sources
-# (core/sources.py, shared with the add-on) are re-exported under the names the sub-commands import.
+# (core/space/sources.py, shared with the add-on) are re-exported under the names the sub-commands import.
 from .outputs import not_an_input, not_inside, writable_output  # noqa: F401
-from .sources import load_space as _load_space
-from .sources import project_file
+from .space.sources import load_space as _load_space
+from .space.sources import project_file
 
 
 # -- checks every command runs before its work ----------------------------------------------------
@@ -72,7 +80,7 @@ MAX_COMPONENTS = 100
 
 # -- build-basis --------------------------------------------------------------------------------
 def cmd_build_basis(args) -> int:
-    from .basis import build_from_nbrdf
+    from .space.basis import build_from_nbrdf
 
     writable_output(args.out, "--out")
     in_range(args.components, "--components", 1, MAX_COMPONENTS, integer=True)
@@ -92,7 +100,7 @@ def _basis(space):
 
 
 def cmd_project(args) -> int:
-    from .controlspace import ControlSpace, coordinates
+    from .space.control import ControlSpace, coordinates
 
     space = _load_space(args.space)
     result = {}
@@ -118,7 +126,7 @@ def cmd_project(args) -> int:
 
 # -- control spaces -----------------------------------------------------------------------------
 def cmd_build_space(args) -> int:
-    from .spaces import build_human_space
+    from .space.build import build_human_space
 
     writable_output(args.out, "--out")
     root = _data_dir(args, ("merl_nbrdf", "serrano2016"))
@@ -132,7 +140,7 @@ def cmd_build_space(args) -> int:
 
 
 def cmd_build_default(args) -> int:
-    from .spaces import build_default_space
+    from .space.build import build_default_space
 
     writable_output(args.out, "--out")
     space = build_default_space(log=lambda message: print(message, file=sys.stderr, flush=True))
@@ -142,7 +150,7 @@ def cmd_build_default(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .controlspace import ControlSpace
+    from .space.control import ControlSpace
 
     space = _load_space(args.space)
     if not isinstance(space, ControlSpace):
@@ -186,9 +194,9 @@ def _check_colour_options(args) -> None:
 
 
 def cmd_edit(args) -> int:
-    from . import merl
-    from .controlspace import ControlSpace, coordinates
-    from .editing import edit, reconstruct
+    from .brdf import merl
+    from .space.control import ControlSpace, coordinates
+    from .edit.state import edit, reconstruct
 
     _check_colour_options(args)
     targets = _parse_assignments(args.set, "--set", low=0.0, high=1.0, meaning=" (the sliders' scale)")
@@ -264,11 +272,11 @@ def cmd_edit(args) -> int:
 
 # -- comparison with the paper ---------------------------------------------------------------------
 def cmd_compare_paper(args) -> int:
-    from .controlspace import ControlSpace
-    from .functionals import nested_cv_mse
-    from .published import TABLE1_MSE, fig8_agreement, load_published_L
-    from .ratings import ATTRIBUTES, attribute_correlation, mos_from_surveys
-    from .spaces import stimulus_positions
+    from .space.control import ControlSpace
+    from .perception.functionals import nested_cv_mse
+    from .upstream.published import TABLE1_MSE, fig8_agreement, load_published_L
+    from .perception.ratings import ATTRIBUTES, attribute_correlation, mos_from_surveys
+    from .space.build import stimulus_positions
 
     space = _load_space(args.space)
     if not isinstance(space, ControlSpace) or space.score_kind != "human":
@@ -302,7 +310,7 @@ def cmd_compare_paper(args) -> int:
 
 # -- agreement ----------------------------------------------------------------------------------
 def cmd_agreement(args) -> int:
-    from .basis import agreement
+    from .space.basis import agreement
 
     space = _basis(_load_space(args.space))
     root = _data_dir(args, ("serrano2016",))

@@ -60,7 +60,7 @@ def upstream_dir() -> Path:
     """The upstream data folder named by MATERIAL_APPEARANCE_DATA; skips the test when it is unset."""
     import os
 
-    from core import data
+    from core.upstream import store as data
 
     if not os.environ.get(data.ENV_VAR):
         pytest.skip(f"{data.ENV_VAR} is not set (point it at a folder laid out like shared/upstream)")
@@ -70,7 +70,7 @@ def upstream_dir() -> Path:
 @pytest.fixture(scope="session")
 def merl_basis(upstream_dir: Path):
     """The 5-component basis built from the 100 neural MERL reconstructions, once per session (~1 min)."""
-    from core.basis import build_from_nbrdf
+    from core.space.basis import build_from_nbrdf
 
     return build_from_nbrdf(upstream_dir / "merl_nbrdf")
 
@@ -83,13 +83,13 @@ def make_synthetic_space(scores: str = "predicted", n: int = 30):
     """A control space on 30 analytic materials (names m00..m29) over a subset of cells; ~2 s."""
     import numpy as np
 
-    from core import analytic
-    from core.controlspace import ControlSpace, coordinates, hull_range
-    from core.functionals import AttributeFunctionals
-    from core.grid import merl_grid
-    from core.hull import Hull
-    from core.pcaspace import PCSpace, basis_cells
-    from core.ratings import ATTRIBUTES
+    from core.brdf import analytic
+    from core.space.control import ControlSpace, coordinates, hull_range
+    from core.perception.functionals import AttributeFunctionals
+    from core.brdf.grid import merl_grid
+    from core.space.hull import Hull
+    from core.space.pca import PCSpace, basis_cells
+    from core.perception.ratings import ATTRIBUTES
 
     rng = np.random.default_rng(0)
     g = merl_grid()
@@ -122,6 +122,6 @@ def synthetic_space():
 @pytest.fixture(scope="session")
 def default_space():
     """The embedded default control space, built once per session from committed code (~1 min)."""
-    from core.spaces import build_default_space
+    from core.space.build import build_default_space
 
     return build_default_space(log=lambda message: None)

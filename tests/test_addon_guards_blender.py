@@ -76,7 +76,7 @@ try:
     module_name = bh.install_extension(zip_path, repo_module="pm_guard")
     addon = sys.modules[module_name + ".addon"]
     live, session, plot, operators = addon.live, addon.session, addon.plot, addon.operators
-    ATTRIBUTES = sys.modules[module_name + ".core.ratings"].ATTRIBUTES
+    ATTRIBUTES = sys.modules[module_name + ".core.perception.ratings"].ATTRIBUTES
     mat = new_material("PM Guard")
     obj = bpy.data.objects.new("PM Object", bpy.data.meshes.new("PM Mesh"))
     obj.data.materials.append(mat)
@@ -338,7 +338,7 @@ def space_file(synthetic_space, tmp_path_factory):
 @pytest.fixture(scope="module")
 def human_space_file(synthetic_space, tmp_path_factory):
     """A stand-in for a human-rated space built on the command line: the synthetic one, rated."""
-    from core.controlspace import ControlSpace
+    from core.space.control import ControlSpace
 
     s = synthetic_space
     stand_in = ControlSpace(s.basis, s.hull, s.functionals, s.library_names, s.library_coefficients,

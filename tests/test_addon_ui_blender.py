@@ -109,7 +109,7 @@ try:
     module_name = bh.install_extension(zip_path, repo_module="pm_ui")
     addon = sys.modules[module_name + ".addon"]
     live, session, nodes, plot = addon.live, addon.session, addon.nodes, addon.plot
-    ATTRIBUTES = sys.modules[module_name + ".core.ratings"].ATTRIBUTES
+    ATTRIBUTES = sys.modules[module_name + ".core.perception.ratings"].ATTRIBUTES
     mat = bpy.data.materials.new("PM Edit")  # Blender 5.0: a Principled BSDF wired to the output
     if mat.node_tree is None:  # Blender 4.5 creates materials without a node tree
         mat.use_nodes = True
@@ -409,7 +409,7 @@ def space_file(synthetic_space, tmp_path_factory):
 @pytest.fixture(scope="module")
 def human_space_file(synthetic_space, tmp_path_factory):
     """A small stand-in for the human-rated space: the synthetic one, labelled as trained on ratings."""
-    from core.controlspace import ControlSpace
+    from core.space.control import ControlSpace
 
     s = synthetic_space
     stand_in = ControlSpace(s.basis, s.hull, s.functionals, s.library_names, s.library_coefficients,

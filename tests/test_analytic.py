@@ -1,12 +1,12 @@
-"""Tests of the analytic BRDF models (core.analytic): energy, symmetry, Fresnel, normalisation, tabulation."""
+"""Tests of the analytic BRDF models (core.brdf.analytic): energy, symmetry, Fresnel, normalisation, tabulation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from core import analytic as A
-from core.grid import SHAPE, cell_angles, flat_index, half_diff_to_io, lookup, merl_grid
+from core.brdf import analytic as A
+from core.brdf.grid import SHAPE, cell_angles, flat_index, half_diff_to_io, lookup, merl_grid
 
 VIEW_DEGREES = (0.0, 30.0, 60.0, 85.0)
 QUADRATURE_TOL = 2e-3

@@ -5,12 +5,12 @@ import argparse
 import numpy as np
 import pytest
 
-from core import analytic as an
-from core import analytic_space as A
+from core.brdf import analytic as an
+from core.edit import analytic as A
 from core.errors import CoreError
-from core.grid import merl_grid
-from core.pcaspace import basis_cells
-from core.ratings import ATTRIBUTES
+from core.brdf.grid import merl_grid
+from core.space.pca import basis_cells
+from core.perception.ratings import ATTRIBUTES
 
 
 @pytest.fixture(scope="module")

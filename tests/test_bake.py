@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from core import analytic
+from core.brdf import analytic
 from core.artifact import ArtifactError
-from core.bake import (
+from core.bake.lobes import (
     DEFAULT_ROUGHNESS,
     Bake,
     BakeBasis,
@@ -20,9 +20,9 @@ from core.bake import (
     nnls_gram,
     restrict_space,
 )
-from core.grid import N_CELLS, N_PHI_D, N_THETA_D, merl_grid
-from core.lut import FORMAT_VERSION, KIND, PREFIX, LutError, lut_rgba, read_lut, write_lut
-from core.pcaspace import PCSpace, basis_cells
+from core.brdf.grid import N_CELLS, N_PHI_D, N_THETA_D, merl_grid
+from core.bake.lut import FORMAT_VERSION, KIND, PREFIX, LutError, lut_rgba, read_lut, write_lut
+from core.space.pca import PCSpace, basis_cells
 
 
 @pytest.fixture(scope="module")

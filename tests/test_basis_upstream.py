@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from core import nbrdf
-from core.basis import agreement
+from core.brdf import neural as nbrdf
+from core.space.basis import agreement
 from core.cli import main
-from core.pcaspace import PAPER_AXIS_SIGNS
+from core.space.pca import PAPER_AXIS_SIGNS
 
 pytestmark = pytest.mark.upstream
 
@@ -56,8 +56,8 @@ def test_cli_project_h5_matches_training_coordinates(merl_basis, upstream_dir, t
 def test_streamed_fit_of_the_networks_matches_the_in_memory_fit(upstream_dir):
     # The streamed path (networks evaluated chunk by chunk, kept in a temporary file between the passes)
     # against PCSpace.fit on all values at once, on every 100th basis cell so it takes seconds.
-    from core.basis import NbrdfCells, evaluate_nbrdf_folder, fit_streamed
-    from core.pcaspace import PCSpace, StreamedFit, basis_cells
+    from core.space.basis import NbrdfCells, evaluate_nbrdf_folder, fit_streamed
+    from core.space.pca import PCSpace, StreamedFit, basis_cells
 
     cells = basis_cells()[::100]
     names, values = evaluate_nbrdf_folder(upstream_dir / "merl_nbrdf", cells)
@@ -75,7 +75,7 @@ def test_streamed_fit_of_the_networks_matches_the_in_memory_fit(upstream_dir):
     scale = np.abs(reference.components_).max()
     np.testing.assert_allclose(streamed.components_, reference.components_, atol=1e-5 * scale)
     # Coordinates: the reference sums 3 x 10,500 float32 products per coefficient; 1e-5 in x (L / 100).
-    from core.controlspace import coordinates
+    from core.space.control import coordinates
 
     np.testing.assert_allclose(coordinates(streamed.to_lab(streamed.training_coefficients_)),
                                coordinates(reference.to_lab(reference.training_coefficients_)), atol=1e-5)

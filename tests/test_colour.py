@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from core import colour
+from core.brdf import colour
 
 
 def test_white_is_lightness_100_and_neutral():

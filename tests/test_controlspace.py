@@ -5,13 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from core import analytic, merl
+from core.brdf import analytic
+from core.brdf import merl
 from core.artifact import ArtifactError
 from core.cli import main
-from core.controlspace import ControlSpace, coordinates
-from core.editing import (LIVE_STRIDE, adjust_colour, adjust_lightness, colour_adjusted, edit, luminance,
+from core.space.control import ControlSpace, coordinates
+from core.edit.state import (LIVE_STRIDE, adjust_colour, adjust_lightness, colour_adjusted, edit, luminance,
                           mean_reflectance, reconstruct, slider_path, slider_targets)
-from core.ratings import ATTRIBUTES
+from core.perception.ratings import ATTRIBUTES
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +140,7 @@ def test_colour_edit_moves_the_attributes_little(space):
 @pytest.mark.parametrize("index", COLOURED)
 @pytest.mark.parametrize("factor", (0.1, 0.5, 2.0, 4.0))
 def test_lightness_scales_luminance_and_keeps_chromaticity(space, index, factor):
-    # 0.1 to 4 takes the coefficients' L across the CIELab cube-root threshold (core/colour.py).
+    # 0.1 to 4 takes the coefficients' L across the CIELab cube-root threshold (core/brdf/colour.py).
     basis = space.basis
     lab = basis.to_lab(space.library_coefficients[index])
     out = adjust_lightness(basis, lab, factor)

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import pytest
 
-from core import data
+from core.upstream import store as data
 from core.artifact import ArtifactError
-from core.data import DataNotFoundError, DownloadCancelled, DownloadError
+from core.upstream.store import DataNotFoundError, DownloadCancelled, DownloadError
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC_ZIP = "https://example.invalid/merl_nbrdf.zip"  # never contacted: tests override it
@@ -229,7 +229,7 @@ def test_failed_fetch_keeps_the_previous_copy(fake):
 
 
 def _failing_replace(monkeypatch, fail_on: set[int]):
-    """Make the n-th calls (1-based) of ``os.replace`` inside core.data raise, as a full or racing disk would."""
+    """Make the n-th calls (1-based) of ``os.replace`` inside core.upstream.store raise, as a full or racing disk would."""
     real, calls = os.replace, []
 
     def replace(src, dst):

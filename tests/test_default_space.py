@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from core import presets
+from core.edit import presets
 from core.cli import main
-from core.controlspace import ControlSpace, coordinates
-from core.editing import edit
-from core.ratings import ATTRIBUTES
+from core.space.control import ControlSpace, coordinates
+from core.edit.state import edit
+from core.perception.ratings import ATTRIBUTES
 
 
 def test_built_from_committed_code_and_labelled_predicted(default_space):
@@ -21,7 +21,7 @@ def test_built_from_committed_code_and_labelled_predicted(default_space):
 
 
 def test_rebuild_is_bit_for_bit_identical(default_space, tmp_path):
-    from core.spaces import build_default_space
+    from core.space.build import build_default_space
 
     default_space.save(tmp_path / "a.npz")
     build_default_space(log=lambda message: None).save(tmp_path / "b.npz")
@@ -74,7 +74,7 @@ def test_a_slider_value_gives_one_state_after_100_cycles(default_space):
     # The issue's case: metallic 0.2 <-> 0.8, 100 times. Solved from the start material each time (as
     # the add-on does), each state is the same computation in one process: equal to rounding (1e-12
     # in L / 100 units; chained solves from the last state drifted 0.515 and kept growing).
-    from core.editing import slider_path
+    from core.edit.state import slider_path
 
     lab = default_space.basis.to_lab(default_space.library_coefficients[default_space.library_index("red-fabric")])
     first = slider_path(default_space, lab, "metallic", [0.2, 0.8])
@@ -106,8 +106,8 @@ def test_every_library_material_is_inside_the_hull(default_space):
 @pytest.fixture(scope="module")
 def small_library():
     """12 analytic materials at every 50th basis cell (~21,000 cells): a fit that takes a second."""
-    from core.library import evaluate_at_cells, procedural_library
-    from core.pcaspace import basis_cells
+    from core.brdf.library import evaluate_at_cells, procedural_library
+    from core.space.pca import basis_cells
 
     cells = basis_cells()[::50]
     return cells, evaluate_at_cells(procedural_library(2016, n_per_family=2)[:12], cells)
@@ -117,8 +117,8 @@ def small_library():
 def test_streamed_fit_matches_the_in_memory_fit(small_library, scratch):
     # The streamed fit (chunks of cells, Gram matrix, components in a second pass, values kept in a
     # temporary file or evaluated again) against PCSpace.fit on all values at once, in one process.
-    from core.basis import StreamedValues, fit_streamed
-    from core.pcaspace import PCSpace, StreamedFit
+    from core.space.basis import StreamedValues, fit_streamed
+    from core.space.pca import PCSpace, StreamedFit
 
     cells, values = small_library
     reference = PCSpace().fit(values, cells)
@@ -144,9 +144,9 @@ def test_streamed_fit_matches_the_in_memory_fit(small_library, scratch):
 def test_chunked_projection_and_extension_match_full_projections(small_library):
     # extend_library projects every mixture chunk by chunk of cells; the reference mixes each new
     # material at all cells and projects it with PCSpace.project, as the build did before.
-    from core.hull import Hull
-    from core.pcaspace import PCSpace
-    from core.spaces import extend_library
+    from core.space.hull import Hull
+    from core.space.pca import PCSpace
+    from core.space.build import extend_library
 
     cells, values = small_library
     basis = PCSpace().fit(values, cells)

@@ -1,4 +1,4 @@
-"""Tests of the headless demo (core.demo): files written, summary validated, PNGs readable, honest labelling."""
+"""Tests of the headless demo (core.report.demo): files written, summary validated, PNGs readable, honest labelling."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import struct
 import numpy as np
 import pytest
 
-from core import demo
+from core.report import demo
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

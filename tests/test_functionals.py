@@ -1,4 +1,4 @@
-"""Perceptual-attribute functionals (core.functionals): RBF networks, their gradients, CV and storage.
+"""Perceptual-attribute functionals (core.perception.functionals): RBF networks, their gradients, CV and storage.
 
 Synthetic data everywhere except the ``upstream``-marked test, which fits the authors' published
 coordinates and mean opinion scores (via MATERIAL_APPEARANCE_DATA) and checks the cross-validated error.
@@ -15,7 +15,7 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import KFold, cross_val_score
 
-from core.functionals import (
+from core.perception.functionals import (
     DEFAULT_N_CENTERS,
     AttributeFunctionals,
     RBFFunctional,
@@ -375,8 +375,8 @@ def test_functionals_of_the_published_data_cross_validate_well():
     root = os.environ.get("MATERIAL_APPEARANCE_DATA")
     if not root:
         pytest.skip("MATERIAL_APPEARANCE_DATA is not set")
-    from core.published import load_published_L
-    from core.ratings import mos_from_surveys
+    from core.upstream.published import load_published_L
+    from core.perception.ratings import mos_from_surveys
 
     serrano = Path(root).expanduser() / "serrano2016"
     ratings = mos_from_surveys(serrano / "surveys")

@@ -30,14 +30,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from core import merl, nbrdf, presets, ratings
+from core.brdf import merl
+from core.brdf import neural as nbrdf
+from core.edit import presets
+from core.perception import ratings
 from core.artifact import load_npz, peek_kind, save_npz
-from core.controlspace import ControlSpace, coordinates
+from core.space.control import ControlSpace, coordinates
 from core.errors import CoreError
-from core.functionals import AttributeFunctionals
-from core.grid import N_CELLS, SHAPE
-from core.hull import Hull
-from core.pcaspace import PCSpace
+from core.perception.functionals import AttributeFunctionals
+from core.brdf.grid import N_CELLS, SHAPE
+from core.space.hull import Hull
+from core.space.pca import PCSpace
 
 #: Outcomes of every case: "valid" (a valid object came back), "clear" (a one-line CoreError), "other"
 #: (any other exception: a failure), "hang" (no answer within the timeout: a failure).
@@ -127,7 +130,7 @@ def check_error(read, path: Path, *words: str, watch: Path | None = None) -> str
 
 def _cos_weight_of(cells: np.ndarray) -> np.ndarray:
     """cos(theta_i) cos(theta_o) at flat MERL indices, as the grid computes it (without building the grid)."""
-    from core.grid import cell_angles, half_diff_to_io
+    from core.brdf.grid import cell_angles, half_diff_to_io
 
     th, td, pd = cell_angles()
     i_h, i_d, i_p = np.unravel_index(cells, SHAPE)
@@ -137,7 +140,7 @@ def _cos_weight_of(cells: np.ndarray) -> np.ndarray:
 
 def tiny_space(seed: int = 0) -> ControlSpace:
     """A valid control space of 24 materials, 5 components over ~200 cells and 3 attributes, in ~0.2 s."""
-    from core.ratings import ATTRIBUTES
+    from core.perception.ratings import ATTRIBUTES
 
     rng = np.random.default_rng(seed)
     cells = np.unique(rng.integers(0, N_CELLS, 400))
@@ -203,7 +206,7 @@ def _survey_reader(path: Path):
 
 
 def _lut_reader(path: Path):
-    from core.lut import read_lut
+    from core.bake.lut import read_lut
 
     return read_lut(path)
 
@@ -716,8 +719,8 @@ def test_surveys_deep_huge_and_damaged(tmp_path):
 
 def test_lookup_textures(tmp_path):
     pytest.importorskip("OpenEXR")
-    from core.bake import Bake
-    from core.lut import read_lut, write_lut
+    from core.bake.lobes import Bake
+    from core.bake.lut import read_lut, write_lut
 
     bake = Bake([0.1, 0.3], [0.25, 0.75], np.full((2, 3, 3), 0.2), [0.0, 0.0], {"source": "fuzz"})
     path = tmp_path / "l.exr"

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from core import gamut
+from core.edit import gamut
 from core.cli import main
-from core.controlspace import coordinates
-from core.hull import Hull
+from core.space.control import coordinates
+from core.space.hull import Hull
 
 
 def run(argv, capsys):

@@ -1,4 +1,4 @@
-"""Tests of core.hull: the hull as inequalities, ray steps, projection, Gibbs sampling, database extension."""
+"""Tests of core.space.hull: the hull as inequalities, ray steps, projection, Gibbs sampling, database extension."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial import Delaunay
 from threadpoolctl import threadpool_limits  # installed with scikit-learn
 
-from core.hull import Hull, combine_tables, convex_combination_of_nearest, gibbs_sample
+from core.space.hull import Hull, combine_tables, convex_combination_of_nearest, gibbs_sample
 
 SQUARE = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0], [0.3, 0.6]], float)  # with an edge and an inner point
 CUBE = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)

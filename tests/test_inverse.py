@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from core.functionals import AttributeFunctionals, RBFFunctional
-from core.hull import Hull
-from core.inverse import StackedFunctionals, _DampedGaussNewton, _step_in_hull, objective, solve, solve_slsqp
+from core.perception.functionals import AttributeFunctionals, RBFFunctional
+from core.space.hull import Hull
+from core.edit.inverse import StackedFunctionals, _DampedGaussNewton, _step_in_hull, objective, solve, solve_slsqp
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of the procedural material library (core.library): determinism, coverage, plausibility, evaluation."""
+"""Tests of the procedural material library (core.brdf.library): determinism, coverage, plausibility, evaluation."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from core import analytic as A
-from core import library as L
-from core.grid import merl_grid
-from core.pcaspace import basis_cells
+from core.brdf import analytic as A
+from core.brdf import library as L
+from core.brdf.grid import merl_grid
+from core.space.pca import basis_cells
 
 # Every 97th basis cell: about 11k cells spread over the whole grid, enough to see any difference.
 SAMPLE_STRIDE = 97

@@ -7,8 +7,8 @@ import struct
 import numpy as np
 import pytest
 
-from core import merl
-from core.merl import RGB_SCALE, MerlFormatError, MerlTable, name_from_path, read_binary, write_binary
+from core.brdf import merl
+from core.brdf.merl import RGB_SCALE, MerlFormatError, MerlTable, name_from_path, read_binary, write_binary
 
 N = 90 * 90 * 180
 SIZE = 12 + 3 * N * 8  # written out rather than taken from merl, so a wrong constant there fails here

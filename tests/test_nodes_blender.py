@@ -3,7 +3,7 @@
 
 One fresh ``bpy`` subprocess loads the repository as the package ``perceptual_materials`` (as Blender
 loads the extension, so ``addon.nodes`` imports the core relatively), bakes two analytic materials with
-``core.bake``, and then: builds the group; rewrites the texture (the live-slider fast path, timed);
+``core.bake.lobes``, and then: builds the group; rewrites the texture (the live-slider fast path, timed);
 rebuilds the group in place for another lobe set; assigns it to a material and reverts; saves the .blend
 and opens it again; and renders a 32 x 32 Cycles image of a sphere with the group at 16 samples. The
 subprocess reports one JSON document; the tests below check one aspect each.
@@ -72,10 +72,10 @@ try:
     sys.modules["perceptual_materials"] = package
     spec.loader.exec_module(package)
     from perceptual_materials.addon import nodes
-    from perceptual_materials.core import analytic
-    from perceptual_materials.core.bake import BakeBasis, fit
-    from perceptual_materials.core.grid import merl_grid
-    from perceptual_materials.core.lut import lut_rgba
+    from perceptual_materials.core.brdf import analytic
+    from perceptual_materials.core.bake.lobes import BakeBasis, fit
+    from perceptual_materials.core.brdf.grid import merl_grid
+    from perceptual_materials.core.bake.lut import lut_rgba
 
     step = "bake"
     grid = merl_grid()
@@ -304,7 +304,7 @@ def test_cycles_renders_the_group(run):
 
 # The scene of addon/render_scene.py (sphere under the bundled courtyard HDRI, no lights, 1 bounce),
 # rendered once per seed with a material whose surface is the LUT group read back from an EXR file,
-# against core/render.py's numpy render of Bake.evaluate. Only broad lobes (roughness 0.6, 0.9), so the
+# against core/render/reference.py's numpy render of Bake.evaluate. Only broad lobes (roughness 0.6, 0.9), so the
 # numpy quadrature converges at a 32-row environment; the plastic's Fresnel makes the weights strongly
 # view-dependent (glossy weight ~0.47 at grazing views, ~0.05 head-on), so a wrong v mapping would show:
 # the view-independent control is 3-4 times further from Cycles than the bake is.
@@ -335,7 +335,7 @@ try:
     spec.loader.exec_module(package)
     from perceptual_materials.addon import nodes
     from perceptual_materials.addon import render_scene as rs
-    from perceptual_materials.core.lut import read_lut
+    from perceptual_materials.core.bake.lut import read_lut
 
     scene = rs.build_scene(hdri_path, int(size), int(spp))
     material = bpy.data.materials.new("PM Baked")
@@ -355,10 +355,12 @@ bh.emit(result)
 @pytest.fixture(scope="module")
 def end_to_end(bpy_available, tmp_path_factory):
     """The bake, its Cycles renders (two seeds) and numpy renders of the bake and of a control."""
-    from core import analytic, hdri, render
-    from core.bake import Bake, BakeBasis, fit
-    from core.grid import merl_grid
-    from core.lut import write_lut
+    from core.brdf import analytic
+    from core.render import hdri
+    from core.render import reference as render
+    from core.bake.lobes import Bake, BakeBasis, fit
+    from core.brdf.grid import merl_grid
+    from core.bake.lut import write_lut
 
     paths = [p for p in hdri.bundled_hdris() if p.name == HDRI_NAME]
     if not paths:
@@ -386,7 +388,7 @@ def end_to_end(bpy_available, tmp_path_factory):
 
 
 def test_cycles_renders_what_the_bake_evaluates(end_to_end):
-    from core import imagediff
+    from core.render import imagediff
 
     reference = end_to_end["numpy"]
     mask = imagediff.erode(reference.mask, 1)

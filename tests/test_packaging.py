@@ -157,7 +157,7 @@ def _names(zip_path: Path) -> list[str]:
 def test_zip_holds_the_addon_core_data_and_presets(extension_zip):
     names = set(_names(extension_zip))
     for required in ("__init__.py", "blender_manifest.toml", "addon/__init__.py", "addon/nodes.py",
-                     "core/__init__.py", "core/predictor_coefficients.json", "core/data_manifest.json"):
+                     "core/__init__.py", "core/perception/predictor_coefficients.json", "core/upstream/manifest.json"):
         assert required in names, required
     presets = sorted(p.name for p in (ROOT / "presets").iterdir() if p.is_file())
     assert presets and {f"presets/{p}" for p in presets} <= names
@@ -196,11 +196,11 @@ import blender_helpers as bh
 module = bh.install_extension(sys.argv[1], repo_module="pm_pack")
 package = Path(sys.modules[module].__file__).parent
 # The core's scientific dependencies come from this Python here (no wheels bundled).
-spaces = importlib.import_module(module + ".core.spaces")
+spaces = importlib.import_module(module + ".core.space.build")
 bh.emit({
     "enabled": module in bpy.context.preferences.addons,
     "presets": sorted(p.name for p in (package / "presets").glob("*.json")),
-    "data": [(package / "core" / n).is_file() for n in ("predictor_coefficients.json", "data_manifest.json")],
+    "data": [(package / "core" / n).is_file() for n in ("perception/predictor_coefficients.json", "upstream/manifest.json")],
     "spaces_module": spaces.__name__,
 })
 '''
@@ -212,7 +212,7 @@ def test_installed_extension_has_its_presets_and_imports_the_core(extension_zip,
     assert result["enabled"]
     assert result["presets"] == sorted(p.name for p in (ROOT / "presets").glob("*.json"))
     assert result["data"] == [True, True]
-    assert result["spaces_module"].endswith("perceptual_materials.core.spaces")
+    assert result["spaces_module"].endswith("perceptual_materials.core.space.build")
 
 
 # ------------------------------------------------------------------------------------------------

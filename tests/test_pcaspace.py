@@ -5,11 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from core import analytic, merl
+from core.brdf import analytic
+from core.brdf import merl
 from core.artifact import ArtifactError, save_npz
 from core.cli import main
-from core.grid import merl_grid
-from core.pcaspace import FORMAT_VERSION, KIND, PAPER_AXIS_SIGNS, PCSpace, basis_cells
+from core.brdf.grid import merl_grid
+from core.space.pca import FORMAT_VERSION, KIND, PAPER_AXIS_SIGNS, PCSpace, basis_cells
 
 
 def _materials(rng, n=14):

@@ -1,4 +1,4 @@
-"""BRDF statistics and the predicted-attribute model (core.predictor)."""
+"""BRDF statistics and the predicted-attribute model (core.perception.predictor)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from core import analytic as A
-from core import predictor as P
+from core.brdf import analytic as A
+from core.perception import predictor as P
 from core.artifact import ArtifactError
-from core.library import evaluate_at_cells
-from core.ratings import ATTRIBUTES
+from core.brdf.library import evaluate_at_cells
+from core.perception.ratings import ATTRIBUTES
 
 CELLS = P.statistic_cells()
 F = {name: i for i, name in enumerate(P.FEATURE_NAMES)}
@@ -112,7 +112,7 @@ def test_fresnel_growth_separates_dielectrics_from_conductors():
 
 
 def test_statistics_are_vectorised_and_read_only_their_cells():
-    from core.pcaspace import basis_cells
+    from core.space.pca import basis_cells
 
     lobes = [A.plastic((0.5, 0.3, 0.1), 0.03), fabric(), A.Microfacet("beckmann", 0.1, A.Conductor.metal("copper"))]
     together = stats(*lobes)
@@ -271,7 +271,7 @@ def test_fit_refuses_bad_input():
 
 @pytest.mark.upstream
 def test_refit_from_upstream_matches_committed_coefficients(merl_basis, upstream_dir):
-    from core.ratings import mos_from_surveys
+    from core.perception.ratings import mos_from_surveys
 
     table = mos_from_surveys(upstream_dir / "serrano2016" / "surveys")
     model, names, x, y = P.calibrate(merl_basis, table)

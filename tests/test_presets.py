@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import presets
-from core.ratings import ATTRIBUTES
+from core.edit import presets
+from core.perception.ratings import ATTRIBUTES
 
 SHIPPED = sorted((Path(__file__).resolve().parents[1] / "presets").glob("*.json"))
 
@@ -25,7 +25,7 @@ def test_shipped_presets_validate(path):
 
 
 def test_builtin_presets_name_materials_of_the_builtin_library():
-    from core.library import procedural_library
+    from core.brdf.library import procedural_library
 
     names = {m.name for m in procedural_library()}
     for path in SHIPPED:

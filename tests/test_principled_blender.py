@@ -2,7 +2,7 @@
 """Perceptual sliders on an ordinary Principled BSDF (addon/principled.py), through the real ``bpy`` wheel.
 
 The parameter-space functionals are built here, in the pytest process, from the ``synthetic_space``
-fixture (:func:`core.analytic_space.build_from_space` on 300 fit cells, ~2 s) and saved to a file
+fixture (:func:`core.edit.analytic.build_from_space` on 300 fit cells, ~2 s) and saved to a file
 that the bpy subprocess passes to ``appearance.principled_enable``. One subprocess installs the
 extension zip and runs every step; the tests check one aspect each.
 """
@@ -75,7 +75,7 @@ def execute(**props):
 try:
     module_name = bh.install_extension(zip_path, repo_module="pm_principled")
     principled = sys.modules[module_name + ".addon.principled"]
-    ATTRIBUTES = sys.modules[module_name + ".core.ratings"].ATTRIBUTES
+    ATTRIBUTES = sys.modules[module_name + ".core.perception.ratings"].ATTRIBUTES
     mat = bpy.data.materials.new("PM Principled")  # Blender 5.0: a Principled BSDF wired to the output
     if mat.node_tree is None:  # Blender 4.5 creates materials without a node tree
         mat.use_nodes = True
@@ -177,7 +177,7 @@ bh.emit(result)
 @pytest.fixture(scope="module")
 def functionals_file(synthetic_space, tmp_path_factory):
     """Principled functionals fitted to the synthetic space's library, saved for the subprocess."""
-    from core.analytic_space import build_from_space
+    from core.edit.analytic import build_from_space
 
     path = tmp_path_factory.mktemp("principled") / "synthetic-principled.npz"
     build_from_space(synthetic_space, n_cells=300).save(path)

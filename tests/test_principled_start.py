@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Starting from a Principled BSDF (core.principled_start), without Blender.
+"""Starting from a Principled BSDF (core.edit.principled), without Blender.
 
 The model checks run on a few thousand MERL cells; the start itself on the synthetic space (fast) for
 the projection and hull, and on the built-in (default) space for the match figure, whose reconstruction
@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import analytic_space
+from core.edit import analytic as analytic_space
 from core.errors import UsageError
-from core.grid import merl_grid
-from core.pcaspace import basis_cells
-from core.principled_start import (
+from core.brdf.grid import merl_grid
+from core.space.pca import basis_cells
+from core.edit.principled import (
     MIN_ROUGHNESS,
     PrincipledBRDF,
     PrincipledInputs,
@@ -49,7 +49,7 @@ def test_a_metal_equals_the_cores_principled_model():
 
 
 def test_white_dielectric_conserves_energy_and_layers_only_add_a_lobe_where_weighted():
-    from core.analytic import directional_albedo
+    from core.brdf.analytic import directional_albedo
 
     white = PrincipledBRDF(PrincipledInputs(base_color=(1.0, 1.0, 1.0), roughness=0.5))
     albedo = directional_albedo(white, np.array([0.0, 0.0, 1.0]), n_samples=64 * 64)
@@ -106,8 +106,8 @@ def test_match_figure_is_small_for_the_material_and_large_against_another(defaul
     assert start.delta_e_projection <= start.delta_e + 1.0  # the hull moves a start little for a plastic
     images = start.images
     assert images["original"].shape == images["start"].shape == (32, 32, 3) and images["mask"].any()
-    from core.imagediff import erode
-    from core.render import Camera, render
+    from core.render.imagediff import erode
+    from core.render.reference import Camera, render
 
     other = render(PrincipledBRDF(PrincipledInputs(base_color=(0.1, 0.8, 0.2), metallic=1.0, roughness=0.2)),
                    studio_environment(), Camera(width=32, height=32), lighting_height=32, background=False)

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import ratings
-from core.ratings import ATTRIBUTES, RatingsTable
+from core.perception import ratings
+from core.perception.ratings import ATTRIBUTES, RatingsTable
 
 CONTROL = "blue-fabric_5PCs"
 FILLERS = tuple(f"9{i:02d}" for i in range(10))  # stimuli padding each survey to its 11 rated entries
@@ -441,7 +441,7 @@ def test_cli_error_is_one_line(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def real():
-    from core import data
+    from core.upstream import store as data
 
     if not os.environ.get(data.ENV_VAR):
         pytest.skip(f"{data.ENV_VAR} is not set")

@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import analytic, hdri, imagediff, render
+from core.brdf import analytic
+from core.render import hdri
+from core.render import imagediff
+from core.render import reference as render
 
 SMALL = render.Camera(width=32, height=32)
 

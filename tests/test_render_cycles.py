@@ -12,7 +12,7 @@ One ``bpy`` subprocess (module fixture) builds the scenes of ``addon/render_scen
 - a sphere under the bundled courtyard HDRI at 96 x 96, 256 samples, denoising off: Glossy GGX
   (single-scatter) at roughness 0.3 and 0.6, and Diffuse, each twice with two seeds (the noise floor).
 
-The pytest side renders the same scenes with ``core.render`` and compares. Thresholds: mean
+The pytest side renders the same scenes with ``core.render.reference`` and compares. Thresholds: mean
 CIEDE2000 <= 1 over the sphere (one pixel in from the silhouette); the seed-to-seed difference is
 the noise floor, and numpy-vs-Cycles must stay below it (a render compared with the exact image
 shows ~1/sqrt(2) of the seed-to-seed difference when nothing but noise separates them).
@@ -29,7 +29,10 @@ import numpy as np
 import pytest
 
 import blender_helpers
-from core import analytic, hdri, imagediff, render
+from core.brdf import analytic
+from core.render import hdri
+from core.render import imagediff
+from core.render import reference as render
 
 pytestmark = pytest.mark.blender
 
@@ -44,7 +47,7 @@ MIRROR_CAMERAS = {
     "plane": render.Camera(48, 40, projection="PERSP", fov=math.radians(60.0)),
 }
 PLANE = {"shape": "plane", "plane_tilt": math.radians(30.0), "plane_size": 1.6}
-# Quadrature heights (rows of the box-filtered HDRI) that converge each lobe (see core/render.py).
+# Quadrature heights (rows of the box-filtered HDRI) that converge each lobe (see core/render/reference.py).
 LIGHTING_HEIGHT = {"ggx03": 64, "ggx06": 32, "lambert": 32}
 LOBES = tuple(LIGHTING_HEIGHT)
 
@@ -71,7 +74,7 @@ try:
     spec.loader.exec_module(package)
     import numpy as np
     from perceptual_materials.addon import render_scene as rs
-    from perceptual_materials.core.render import Camera
+    from perceptual_materials.core.render.reference import Camera
 
     def timed_render(name, scene):
         start = time.perf_counter()
@@ -104,7 +107,7 @@ try:
             timed_render("%s_s%d" % (name, seed), scene)
     result["timings"]["total"] = time.perf_counter() - start
     # Blender's own EXR loader (the fallback without OpenEXR) must read what OpenEXR reads.
-    from perceptual_materials.core import hdri
+    from perceptual_materials.core.render import hdri
     result["loader_max_difference"] = float(np.abs(rs.read_exr_with_blender(hdri_path) - hdri.read_exr(hdri_path)).max())
 
     glossy = [n for n in bpy.data.materials["PM Glossy GGX 0.3"].node_tree.nodes if n.type == "BSDF_GLOSSY"][0]

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from core import report
-from core.controlspace import coordinates
-from core.published import FIG8_PEARSON
-from core.ratings import ATTRIBUTES, RatingsTable
+from core.report import paper as report
+from core.space.control import coordinates
+from core.upstream.published import FIG8_PEARSON
+from core.perception.ratings import ATTRIBUTES, RatingsTable
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

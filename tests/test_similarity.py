@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from core import similarity
+from core.edit import similarity
 from core.cli import main
-from core.grid import merl_grid
-from core.pcaspace import basis_cells
+from core.brdf.grid import merl_grid
+from core.space.pca import basis_cells
 
 
 def run(argv, capsys):

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from core.controlspace import ControlSpace, coordinates
-from core.editing import edit
-from core.functionals import nested_cv_mse
-from core.published import load_published_L
-from core.ratings import ATTRIBUTES, mos_from_surveys
-from core.spaces import build_human_space, stimulus_positions
+from core.space.control import ControlSpace, coordinates
+from core.edit.state import edit
+from core.perception.functionals import nested_cv_mse
+from core.upstream.published import load_published_L
+from core.perception.ratings import ATTRIBUTES, mos_from_surveys
+from core.space.build import build_human_space, stimulus_positions
 
 pytestmark = pytest.mark.upstream
 

@@ -1,8 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""core/validate.py without Blender or upstream data: the reference quadrature, comparisons, the report.
+"""core/render/validate.py without Blender or upstream data: the reference quadrature, comparisons, the report.
 
 Analytic materials and small synthetic environments only; the Cycles side is replaced by
-:class:`core.validate.NumpyRenderer` (the bake and the Principled model rendered by the same
+:class:`core.render.validate.NumpyRenderer` (the bake and the Principled model rendered by the same
 quadrature as the reference), so these tests check the pipeline's logic, not Blender.
 """
 
@@ -14,11 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import analytic, hdri, imagediff, render
-from core import validate as v
-from core.bake import Bake, BakeBasis, fit, fit_principled
-from core.grid import merl_grid
-from core.lut import read_lut
+from core.brdf import analytic
+from core.render import hdri
+from core.render import imagediff
+from core.render import reference as render
+from core.render import validate as v
+from core.bake.lobes import Bake, BakeBasis, fit, fit_principled
+from core.brdf.grid import merl_grid
+from core.bake.lut import read_lut
 
 SMALL = render.Camera(12, 12)
 
@@ -380,7 +383,7 @@ def test_the_bake_kernel_and_shared_nodes_equal_one_brdf_at_a_time(analytic_case
 
 def test_merl_brdf_picks_the_cells_of_grid_lookup():
     """The dot-product Rusinkiewicz angles pick grid.lookup's cells except within rounding of an edge."""
-    from core.grid import lookup
+    from core.brdf.grid import lookup
 
     rng = np.random.default_rng(3)
     table = rng.random((90, 90, 180, 3))

@@ -4,7 +4,7 @@
 Four 5-component MERL reconstructions of different kinds (a diffuse, a plastic, a metal and a fabric)
 under the two default HDRIs (overcast courtyard, high-contrast studio), 32 x 32 pixels, Cycles at 512
 samples: the baked node group and the Principled baseline, each against the numpy reference of the
-tabulated BRDF (:func:`core.validate.render_reference`). The same thresholds as the full sweep hold on
+tabulated BRDF (:func:`core.render.validate.render_reference`). The same thresholds as the full sweep hold on
 the subset: median per-material mean CIEDE2000 of the bake <= 2, 90th percentile <= 4, and the
 baseline's median at least twice the bake's.
 
@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 
 import blender_helpers
-from core import validate as v
-from core.bake import Bake
+from core.render import validate as v
+from core.bake.lobes import Bake
 
 #: A diffuse, a plastic, a metal and a fabric.
 CI_MATERIALS = ("white-diffuse-bball", "red-plastic", "aluminium", "white-fabric")

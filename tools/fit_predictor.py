@@ -1,9 +1,9 @@
-"""Refit the attribute predictor's coefficients (``core/predictor_coefficients.json``) from the upstream data.
+"""Refit the attribute predictor's coefficients (``core/perception/predictor_coefficients.json``) from the upstream data.
 
 Usage::
 
     MATERIAL_APPEARANCE_DATA=/path/to/upstream python tools/fit_predictor.py [--basis BASIS.npz]
-        [--output core/predictor_coefficients.json] [--no-library] [--dry-run]
+        [--output core/perception/predictor_coefficients.json] [--no-library] [--dry-run]
 
 The upstream folder holds ``merl_nbrdf/`` (the neural MERL reconstructions) and ``serrano2016/`` (the
 survey files). Steps: build the 5-component PC basis from ``merl_nbrdf`` (about a minute and ~5 GB of
@@ -31,7 +31,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from core import data, predictor, ratings  # noqa: E402
+from core.upstream import store as data
+from core.perception import predictor
+from core.perception import ratings  # noqa: E402
 
 
 def _log(message: str) -> None:
@@ -51,7 +53,7 @@ def library_comparison(model: predictor.AttributePredictor, human: np.ndarray, h
     ``human`` and ``human_merl`` are (14, 14) correlation matrices of the human MOS (all rated stimuli,
     and the 82 MERL ones). Returns the numbers printed, for the caller to record.
     """
-    from core import library
+    from core.brdf import library
 
     materials = library.procedural_library()
     cells = predictor.statistic_cells()
@@ -80,12 +82,12 @@ def main(argv=None) -> int:
     root = data.resolve_data_dir(("merl_nbrdf", "serrano2016"))
     start = time.perf_counter()
     if args.basis:
-        from core.pcaspace import PCSpace
+        from core.space.pca import PCSpace
 
         space = PCSpace.load(args.basis)
         _log(f"basis: {args.basis}")
     else:
-        from core.basis import build_from_nbrdf
+        from core.space.basis import build_from_nbrdf
 
         _log("building the 5-component basis from merl_nbrdf (about a minute) ...")
         space = build_from_nbrdf(root / "merl_nbrdf")

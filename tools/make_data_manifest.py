@@ -1,11 +1,11 @@
-"""Write ``core/data_manifest.json``: names, sizes and SHA-256 of the public upstream files.
+"""Write ``core/upstream/manifest.json``: names, sizes and SHA-256 of the public upstream files.
 
-Usage: ``python tools/make_data_manifest.py UPSTREAM_DIR [--out core/data_manifest.json]``
+Usage: ``python tools/make_data_manifest.py UPSTREAM_DIR [--out core/upstream/manifest.json]``
 
 UPSTREAM_DIR holds one folder per dataset, laid out as the project reads them (``merl_nbrdf/``,
 ``serrano2016/``). The manifest records checksums only, never data, so it may be committed. Where the
 files come from (a zip, or one URL per file) and where each file lives on the remote is recorded here,
-per file, so that ``core/data.py`` holds no knowledge of the upstream layouts. Output is deterministic:
+per file, so that ``core/upstream/store.py`` holds no knowledge of the upstream layouts. Output is deterministic:
 sorted keys, no timestamps.
 """
 
@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from core.data import STAMP_NAME  # noqa: E402  (the repository root is not on the path for a script)
+from core.upstream.store import STAMP_NAME  # noqa: E402  (the repository root is not on the path for a script)
 
 FORMAT_VERSION = 1
 KIND = "perceptual-materials/upstream-manifest"
@@ -108,7 +108,7 @@ def build_manifest(upstream: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("upstream", type=Path, help="folder holding merl_nbrdf/ and serrano2016/")
-    default_out = Path(__file__).resolve().parent.parent / "core" / "data_manifest.json"
+    default_out = Path(__file__).resolve().parent.parent / "core" / "upstream" / "manifest.json"
     parser.add_argument("--out", type=Path, default=default_out, help=f"output file (default {default_out})")
     args = parser.parse_args(argv)
     manifest = build_manifest(args.upstream)

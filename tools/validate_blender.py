@@ -4,7 +4,7 @@
 
     python tools/validate_blender.py JOBS.json
 
-Run with the Python that has the bpy wheel (``core/validate.py`` uses ``sys.executable``). Loads this
+Run with the Python that has the bpy wheel (``core/render/validate.py`` uses ``sys.executable``). Loads this
 repository as the package ``perceptual_materials`` (as Blender loads the extension, so ``addon/`` imports
 the core relatively), renders every job with :func:`addon.validate_scene.render_jobs`, prints one
 progress line per render (prefixed ``@@VALIDATE_PROGRESS@@``) and finally one JSON result line (prefixed

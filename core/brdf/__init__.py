@@ -1,0 +1,1 @@
+"""BRDFs: the MERL grid, MERL files, neural and analytic models, colour, the analytic library."""

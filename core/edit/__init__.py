@@ -1,0 +1,1 @@
+"""Editing: the inverse solve, the edit state, presets, gamut guidance, similarity, analytic spaces, starting from a Principled material."""

@@ -1,0 +1,247 @@
+"""Presets: versioned JSON recipes of perceptual edits, and the results they produced.
+
+A preset names a source material of a control space's library, the recipe (attribute targets on the
+sliders' [0, 1] scale, held attributes, hue shift, saturation and lightness) and, once applied, the resulting
+per-component CIELab coordinates with the space they came from. A recipe without a result is portable
+between spaces; a result is only reused in the space whose fingerprint it records.
+
+    {"kind": "perceptual-preset", "format_version": 1, "name": "...", "space": "human" | "predicted" | "any",
+     "source": "red-fabric2", "recipe": {"targets": {...}, "hold": {...}, "hue_shift_deg": 0, "saturation": 1,
+                "lightness": 1},
+     "result": {"space_fingerprint": "...", "space_label": "...", "lab": [[L, a, b] x 5],
+                "base_lab": [[L, a, b] x 5], "attributes": {...}}}
+
+``lab`` is the material as it looks (colour controls applied), ``base_lab`` the same edit before them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..artifact import read_json_file, write_text_atomic
+from ..errors import CoreError
+from ..space.control import ControlSpace, coordinates
+from .state import EditOutcome, colour_adjusted, edit
+
+KIND = "perceptual-preset"
+FORMAT_VERSION = 1
+SPACES = ("human", "predicted", "any")
+
+
+class PresetError(CoreError, ValueError):
+    """A preset file is malformed; the message names the file, the field and what is expected."""
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """An edit to apply: attribute targets in [0, 1], held attributes (weights), and colour controls."""
+
+    targets: dict = field(default_factory=dict)
+    hold: dict = field(default_factory=dict)
+    hue_shift_deg: float = 0.0
+    saturation: float = 1.0
+    lightness: float = 1.0
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named recipe on a source material, with the result of applying it (``None`` before that)."""
+
+    name: str
+    source: str
+    recipe: Recipe
+    space: str = "any"
+    description: str = ""
+    result: dict | None = None
+
+    def to_json(self) -> str:
+        data = {"kind": KIND, "format_version": FORMAT_VERSION, **asdict(self)}
+        return json.dumps(data, indent=1, sort_keys=True)
+
+
+def _fail(source, message):
+    raise PresetError(f"{source}: {message}; see presets/README.md for the format")
+
+
+def _number(value, where, source, lo=-math.inf, hi=math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (lo <= value <= hi):
+        _fail(source, f"{where} must be a number in [{lo}, {hi}], got {value!r}")
+    return float(value)
+
+
+def parse(data: dict, source: str = "preset", attributes=None) -> Preset:
+    """Validate a preset's JSON object and build the :class:`Preset`; ``attributes`` restricts names."""
+    if not isinstance(data, dict):
+        _fail(source, "a preset must be a JSON object")
+    if data.get("kind") != KIND:
+        _fail(source, f"'kind' must be {KIND!r}, got {data.get('kind')!r}")
+    if data.get("format_version") != FORMAT_VERSION:
+        _fail(source, f"format_version {data.get('format_version')!r} is not supported "
+                      f"(this code reads {FORMAT_VERSION})")
+    for key in ("name", "source"):
+        if not isinstance(data.get(key), str) or not data[key]:
+            _fail(source, f"{key!r} must be a non-empty string")
+    if data.get("space", "any") not in SPACES:
+        _fail(source, f"'space' must be one of {SPACES}, got {data.get('space')!r}")
+    recipe = data.get("recipe")
+    if not isinstance(recipe, dict):
+        _fail(source, "'recipe' must be an object with 'targets' and optional 'hold', 'hue_shift_deg', 'saturation', "
+              "'lightness'")
+    targets = recipe.get("targets", {})
+    hold = recipe.get("hold", {})
+    for label, mapping, lo, hi in (("recipe.targets", targets, 0.0, 1.0), ("recipe.hold", hold, 0.0, 1e3)):
+        if not isinstance(mapping, dict):
+            _fail(source, f"{label} must be an object of attribute: number")
+        for name, value in mapping.items():
+            if attributes is not None and name not in attributes:
+                _fail(source, f"{label} names unknown attribute {name!r}; known: {', '.join(attributes)}")
+            _number(value, f"{label}.{name}", source, lo, hi)
+    hue = _number(recipe.get("hue_shift_deg", 0.0), "recipe.hue_shift_deg", source, -360.0, 360.0)
+    saturation = _number(recipe.get("saturation", 1.0), "recipe.saturation", source, 0.0, 10.0)
+    lightness = _number(recipe.get("lightness", 1.0), "recipe.lightness", source, 0.05, 20.0)
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        _fail(source, "'description' must be a string")
+    result = data.get("result")
+    if result is not None:
+        _check_result(result, source)
+    return Preset(data["name"], data["source"], Recipe(dict(targets), dict(hold), hue, saturation, lightness),
+                  data.get("space", "any"), description, result)
+
+
+#: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
+LAB_LIMIT = 1e4
+
+
+def _lab_rows(value, where: str, source) -> None:
+    """``value`` must be 5 rows of 3 finite numbers within +-LAB_LIMIT (per-component L, a, b)."""
+    ok = isinstance(value, list) and len(value) == 5 and all(
+        isinstance(row, list) and len(row) == 3
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= LAB_LIMIT
+                for v in row)
+        for row in value)
+    if not ok:
+        _fail(source, f"'{where}' must be 5 rows of 3 finite numbers within +-{LAB_LIMIT:g} (per-component L, a, b)")
+
+
+def _check_result(result, source) -> None:
+    """Types and ranges of a stored result's fields (consistency with a space: :func:`stored_result`)."""
+    if not isinstance(result, dict):
+        _fail(source, "'result' must be an object with 'lab' (and optional 'base_lab')")
+    _lab_rows(result.get("lab"), "result.lab", source)
+    if "base_lab" in result:  # absent in presets saved before lightness existed
+        _lab_rows(result["base_lab"], "result.base_lab", source)
+    for key in ("space_fingerprint", "space_label"):
+        if key in result and not isinstance(result[key], str):
+            _fail(source, f"'result.{key}' must be a string")
+    for key in ("reached", "at_boundary"):
+        if key in result and not isinstance(result[key], bool):
+            _fail(source, f"'result.{key}' must be true or false")
+    attributes = result.get("attributes", {})
+    if not isinstance(attributes, dict):
+        _fail(source, "'result.attributes' must be an object of attribute: number")
+    for name, value in attributes.items():
+        _number(value, f"result.attributes.{name}", source, -LAB_LIMIT, LAB_LIMIT)
+    coords = result.get("coordinates")
+    if coords is not None and not (isinstance(coords, list) and len(coords) == 5 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in coords)):
+        _fail(source, "'result.coordinates' must be 5 finite numbers")
+
+
+def load(path: str | Path, attributes=None) -> Preset:
+    """Read and validate a preset file (a regular JSON file of at most :data:`MAX_PRESET_BYTES`).
+
+    Raises :class:`PresetError` naming the file and the problem; a missing file is also a ``FileNotFoundError``.
+    """
+    path = Path(path)
+    data = read_json_file(path, "a preset (JSON)", error=_preset_error, max_bytes=MAX_PRESET_BYTES)
+    return parse(data, str(path), attributes)
+
+
+#: A preset is a few hundred bytes; a megabyte is far more than any holds.
+MAX_PRESET_BYTES = 1 << 20
+
+
+def _preset_error(message: str) -> PresetError:
+    return PresetError(f"{message}; see presets/README.md for the format")
+
+
+def save(path: str | Path, preset: Preset) -> None:
+    """Write a preset atomically."""
+    write_text_atomic(path, preset.to_json() + "\n")
+
+
+def apply(space: ControlSpace, preset: Preset) -> tuple[Preset, EditOutcome]:
+    """Apply a preset's recipe to its source material in ``space``; returns the preset with its result."""
+    if preset.space != "any" and preset.space != space.score_kind:
+        raise PresetError(f"preset {preset.name!r} is for a {preset.space} space; this one is {space.score_kind}")
+    lab = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
+    r = preset.recipe
+    outcome = edit(space, lab, r.targets or None, r.hold or None, r.hue_shift_deg, r.saturation,
+                   lightness=r.lightness)
+    result = {
+        "space_fingerprint": space.fingerprint(),
+        "space_label": space.label,
+        "lab": outcome.lab.tolist(),
+        "base_lab": outcome.uncoloured.tolist(),
+        "coordinates": coordinates(outcome.lab).tolist(),
+        "attributes": outcome.after,
+        "reached": outcome.reached,
+        "at_boundary": outcome.at_boundary,
+    }
+    return Preset(preset.name, preset.source, preset.recipe, preset.space, preset.description, result), outcome
+
+
+def stored_result(space: ControlSpace, preset: Preset) -> dict | None:
+    """The preset's stored result when it was made in ``space`` (same fingerprint) and is consistent, else None.
+
+    A matching fingerprint only says which space the result claims; the numbers are checked too: the
+    uncoloured ``base_lab`` keeps the source material's a, b and has its L either unchanged or inside the
+    hull, and ``lab`` is ``base_lab`` with the recipe's colour controls applied. Raises :class:`PresetError`
+    when they are not (an edited or damaged result).
+    """
+    result = preset.result
+    if not result or result.get("space_fingerprint") != space.fingerprint():
+        return None
+    k = space.basis.n_components
+    name = f"preset {preset.name!r}"
+    source = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
+    lab = np.asarray(result["lab"], dtype=np.float64)
+    base = np.asarray(result["base_lab"], dtype=np.float64) if "base_lab" in result else None
+    if lab.shape != (k, 3) or (base is not None and base.shape != (k, 3)):
+        raise PresetError(f"{name}: its stored result has {len(lab)} components, this space {k}")
+    r = preset.recipe
+    if base is None:  # saved before lightness existed: hue and saturation only move a and b
+        if r.lightness != 1.0:
+            raise PresetError(f"{name}: its stored result lacks 'base_lab', which a lightness change needs")
+        base = source.copy()
+        base[:, 0] = lab[:, 0]
+    # 1e-6 relative: the add-on stores Lab in float32 properties (rounding up to 6e-8 relative), the CLI in
+    # float64; an edited value is still caught.
+    if not np.allclose(base[:, 1:], source[:, 1:], rtol=1e-6, atol=1e-6):
+        raise PresetError(f"{name}: its stored result changes the source's colour (a, b) before the colour "
+                          "controls; it was edited or damaged: delete 'result' to re-apply the recipe")
+    unchanged = np.allclose(base[:, 0], source[:, 0], rtol=1e-6, atol=1e-6)
+    # 1e-6 in coordinates (L / 100): the solve ends inside the hull up to its own rounding.
+    if not unchanged and not space.hull.contains(coordinates(base)[None], tol=1e-6)[0]:
+        raise PresetError(f"{name}: its stored result lies outside the space's hull; it was edited or damaged: "
+                          "delete 'result' to re-apply the recipe")
+    expected = colour_adjusted(space.basis, base, r.hue_shift_deg, r.saturation, r.lightness)
+    # 1e-6 Lab units: the colour controls are deterministic; this allows rounding across machines only.
+    if not np.allclose(lab, expected, rtol=1e-6, atol=1e-6):
+        raise PresetError(f"{name}: its stored 'lab' is not its 'base_lab' with the recipe's colour controls; it was "
+                          "edited or damaged: delete 'result' to re-apply the recipe")
+    return result
+
+
+def result_lab(space: ControlSpace, preset: Preset) -> np.ndarray:
+    """The stored result when it was made in ``space`` and checks out (:func:`stored_result`), else the recipe applied afresh."""
+    result = stored_result(space, preset)
+    if result is not None:
+        return np.asarray(result["lab"], dtype=np.float64)
+    return apply(space, preset)[1].lab

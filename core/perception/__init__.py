@@ -1,0 +1,1 @@
+"""Perception: survey ratings and their mean opinion scores, RBF functionals, the attribute predictor."""

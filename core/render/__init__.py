@@ -1,0 +1,1 @@
+"""Rendering: the numpy reference renderer, HDRIs, image differences, validation against Cycles."""

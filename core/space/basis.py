@@ -1,0 +1,277 @@
+"""Building the principal-component space from data sources, and checking it against the paper.
+
+The reference basis is learned from the 100 neural MERL reconstructions (``merl_nbrdf``), evaluated at
+the basis cells of the MERL grid. Its agreement with the paper is measured on the MERL materials that
+have published coordinates: the affine R^2 of our L against theirs, per component.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..brdf import neural as nbrdf
+from ..brdf.grid import merl_grid
+from .pca import MAX_ANGLE_DEG, PCSpace, StreamedFit, basis_cells
+from ..upstream.published import affine_fit, best_axis_signs, load_published_L, merl_name
+
+Progress = Callable[[int, int, str], None]
+
+
+def evaluate_nbrdf_folder(folder: str | Path, cells: np.ndarray, progress: Progress | None = None):
+    """Evaluate every neural reconstruction of ``folder`` at the MERL cells ``cells``.
+
+    Returns ``(names, values)`` with values (n, len(cells), 3) float32 in 1/sr, materials sorted by name.
+    ``progress(done, total, name)`` is called after each material.
+    """
+    files = nbrdf.list_materials(folder)
+    g = merl_grid()
+    half, diff = g.half[cells], g.diff[cells]
+    values = np.empty((len(files), len(cells), 3), dtype=np.float32)
+    for i, path in enumerate(files):
+        values[i] = nbrdf.load(path).evaluate_half_diff(half, diff)
+        if progress:
+            progress(i + 1, len(files), path.stem)
+    return [p.stem for p in files], values
+
+
+class ChunkStore:
+    """float32 chunks kept between passes in an unnamed temporary file, not in memory.
+
+    Written chunks sit in the operating system's file cache while memory allows (reading them back
+    costs no re-evaluation), and count against no process's resident memory. The file has no name
+    on disk and vanishes when closed or when the process dies.
+    """
+
+    def __init__(self, directory: str | Path | None = None):
+        self._file = tempfile.TemporaryFile(dir=directory)
+        self._spans: list[tuple[int, tuple[int, ...]]] = []
+
+    def append(self, array: np.ndarray) -> None:
+        array = np.ascontiguousarray(array, dtype=np.float32)
+        self._spans.append((self._file.seek(0, 2), array.shape))
+        self._file.write(memoryview(array).cast("B"))
+
+    def read(self, index: int) -> np.ndarray:
+        offset, shape = self._spans[index]
+        out = np.empty(shape, dtype=np.float32)
+        self._file.seek(offset)
+        if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
+            raise OSError("the temporary file of the streamed build was truncated")
+        return out
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def one_blas_thread():
+    """A context in which BLAS runs on one thread: the streamed builds keep both cores busy with two
+    threads of their own, and BLAS threads on top would only contend (and spin) for the same cores."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a scikit-learn dependency, but the builds work (more slowly) without it
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _prefetched(items, produce):
+    """``(i, produce(item))`` for each of ``items``, the next one produced in a second thread meanwhile.
+
+    numpy releases the GIL in its loops and matrix products, so while the caller works on one
+    chunk the next is evaluated on the other core. Results come in order, whatever the timing.
+    """
+    items = list(items)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(produce, items[0]) if items else None
+        for i in range(len(items)):
+            result = pending.result()
+            if i + 1 < len(items):
+                pending = pool.submit(produce, items[i + 1])
+            yield i, result
+
+
+class StreamedValues:
+    """BRDF values of ``n`` materials produced chunk by chunk of cells, for several passes over the chunks.
+
+    ``evaluate_part(rows, part)`` returns the values (len(part), m, 3) float32 of the materials
+    ``part`` (a slice of range(n)) at the cells ``rows`` (a slice of the cells); the materials of a
+    chunk are evaluated in two halves on two threads. ``first_pass(chunks)`` evaluates each chunk in
+    turn (the next one while the caller works on the current) and yields ``(index, values)``;
+    ``again(chunks)`` yields the same arrays later, read back from a :class:`ChunkStore` (or
+    evaluated again when ``scratch`` is False or no temporary file can be written). Use as a
+    context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, evaluate_part: Callable[[slice, slice], np.ndarray], n: int, scratch: bool = True):
+        self.evaluate_part = evaluate_part
+        self.n = int(n)
+        self._scratch = scratch
+        self._store: ChunkStore | None = None
+        self._pool = ThreadPoolExecutor(max_workers=2)
+
+    def evaluate(self, rows: slice) -> np.ndarray:
+        """Values (n, m, 3) float32 of every material at the cells ``rows``."""
+        out = np.empty((self.n, rows.stop - rows.start, 3), dtype=np.float32)
+        half = (self.n + 1) // 2
+
+        def part(sl):
+            out[sl] = self.evaluate_part(rows, sl)
+
+        for _ in self._pool.map(part, (slice(0, half), slice(half, self.n))):
+            pass
+        return out
+
+    def first_pass(self, chunks):
+        self._drop_store()
+        if self._scratch:
+            try:
+                self._store = ChunkStore()
+            except OSError:  # no writable temporary folder: evaluate again in later passes
+                self._store = None
+        for i, values in _prefetched(chunks, self.evaluate):
+            self._keep(values)
+            yield i, values
+
+    def _keep(self, values: np.ndarray) -> None:
+        if self._store is not None:
+            try:
+                self._store.append(values)
+            except OSError:  # e.g. the disk is full: drop the store, evaluate again later
+                self._drop_store()
+
+    def again(self, chunks):
+        store = self._store
+        if store is None:
+            yield from _prefetched(chunks, self.evaluate)
+        else:
+            yield from _prefetched(range(len(chunks)), store.read)
+
+    def close(self) -> None:
+        self._drop_store()
+        self._pool.shutdown()
+
+    def _drop_store(self) -> None:
+        if self._store is not None:
+            self._store.close()
+            self._store = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class NbrdfCells(StreamedValues):
+    """The neural reconstructions of a ``merl_nbrdf`` folder, evaluated chunk by chunk at the MERL ``cells``.
+
+    Values are float32 in 1/sr, materials sorted by name (``names``); see :class:`StreamedValues`.
+    """
+
+    def __init__(self, folder: str | Path, cells: np.ndarray, scratch: bool = True):
+        files = nbrdf.list_materials(folder)
+        self.names = [p.stem for p in files]
+        self.networks = [nbrdf.load(p) for p in files]
+        g = merl_grid()
+        # evaluate_half_diff casts its inputs to float32 anyway: keep them so (half the memory).
+        self.half = g.half[cells].astype(np.float32)
+        self.diff = g.diff[cells].astype(np.float32)
+        super().__init__(self._evaluate_part, len(self.networks), scratch)
+
+    def _evaluate_part(self, rows: slice, part: slice) -> np.ndarray:
+        half, diff = self.half[rows], self.diff[rows]
+        networks = self.networks[part]
+        out = np.empty((len(networks), len(half), 3), dtype=np.float32)
+        for i, network in enumerate(networks):
+            out[i] = network.evaluate_half_diff(half, diff)
+        return out
+
+
+def fit_streamed(source: StreamedValues, fit: StreamedFit, names, provenance, progress=None, share=(0.0, 1.0)):
+    """Pass 1 of ``fit`` over ``source`` and :meth:`StreamedFit.solve`; ``progress(fraction, message)`` per chunk.
+
+    Returns the basis with its components still to fill (pass 2 is the caller's, which may do more
+    work per chunk, e.g. the library extension).
+    """
+    lo, hi = share
+    for i, values in source.first_pass(fit.chunks):
+        fit.add(values, i)
+        if progress:
+            progress(lo + (hi - lo) * (i + 1) / len(fit.chunks),
+                     f"evaluated {fit.n} BRDFs at {fit.chunks[i].stop} of {len(fit.cells)} cells")
+    return fit.solve(names=names, provenance=provenance)
+
+
+def build_from_nbrdf(
+    folder: str | Path,
+    n_components: int = 5,
+    max_angle_deg: float = MAX_ANGLE_DEG,
+    progress: Progress | None = None,
+) -> PCSpace:
+    """Learn the PC space from the neural MERL reconstructions in ``folder`` (a ``merl_nbrdf`` directory).
+
+    Streamed (:class:`.pcaspace.StreamedFit`): the networks are evaluated chunk by chunk of cells and
+    never held at all cells at once. ``progress(done, total, label)`` is called after each chunk of
+    each of the two passes (``total`` counts both).
+    """
+    start = time.perf_counter()
+    cells = basis_cells(max_angle_deg=max_angle_deg)
+    source = NbrdfCells(folder, cells)
+    fit = StreamedFit(cells, len(source.names), n_components=n_components)
+    total = 2 * len(fit.chunks)
+
+    def step(fraction, message):
+        if progress:
+            progress(round(fraction * total), total, message)
+
+    with one_blas_thread():
+        try:
+            space = fit_streamed(source, fit, source.names, {}, step, share=(0.0, 0.5))
+            for i, values in source.again(fit.chunks):
+                fit.add_components(values, i)
+                step(0.5 + 0.5 * (i + 1) / len(fit.chunks), "components")
+        finally:
+            source.close()
+    space.provenance_ = {
+        "source": "merl_nbrdf (Sztrajman et al. 2021, neural reconstructions of the MERL BRDFs)",
+        "n_materials": len(source.names),
+        "max_angle_deg": max_angle_deg,
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    return space
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """Affine agreement of our L coordinates with the published ones over shared MERL materials."""
+
+    materials: tuple[str, ...]
+    r2: np.ndarray  # (5,) affine R^2 per component
+    slope: np.ndarray  # (5,)
+    intercept: np.ndarray  # (5,)
+    best_signs: np.ndarray  # (5,) axis signs that would maximise R^2 (all +1 when the basis is oriented)
+    ours: np.ndarray  # (n, 5) our L
+    theirs: np.ndarray  # (n, 5) published L
+
+
+def agreement(space: PCSpace, serrano_dir: str | Path) -> Agreement:
+    """Compare the L coordinates of the space's training materials with those published by the authors."""
+    published = load_published_L(serrano_dir)
+    by_merl = {merl_name(k): v for k, v in published.items() if merl_name(k)}
+    shared = [i for i, n in enumerate(space.training_names_) if n in by_merl]
+    if len(shared) < 10:
+        raise ValueError(f"only {len(shared)} training materials have published coordinates; need MERL names")
+    coefficients = space.training_coefficients_[shared, :5]
+    theirs = np.array([by_merl[space.training_names_[i]] for i in shared])
+    ours = space.to_lab(coefficients)[..., 0]
+    slope, intercept, r2 = affine_fit(ours, theirs)
+    signs, _ = best_axis_signs(coefficients, theirs)
+    names = tuple(space.training_names_[i] for i in shared)
+    return Agreement(names, r2, slope, intercept, signs, ours, theirs)

@@ -1,0 +1,260 @@
+"""Building control spaces from data: the human-rated space of Serrano et al. 2016 from the upstream data.
+
+``build_human_space`` follows the paper: the PC basis of the 100 MERL BRDFs, mean opinion scores from
+the raw surveys, positions of the rated stimuli in our basis (MERL ones by projection, synthesized ones
+through an affine map fitted on the MERL materials both bases share), one RBF functional per attribute,
+the database extension of Sec. 3.2 (new materials as convex combinations of the three nearest measured
+ones, sampled in the hull of the MERL materials) as a library to start from, the hull of that whole
+library, and normalisation over the hull.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .basis import NbrdfCells, StreamedValues, fit_streamed, one_blas_thread
+from .control import ControlSpace, coordinates, hull_range
+from ..perception.functionals import AttributeFunctionals
+from .hull import Hull, convex_combination_of_nearest, gibbs_sample
+from .pca import PCSpace, StreamedFit, basis_cells, cell_chunks
+from ..upstream.published import load_published_L, merl_name
+from ..perception.ratings import ATTRIBUTES, mos_from_surveys
+
+Log = Callable[[str], None]
+Progress = Callable[[float, str], None]  # (fraction done in [0, 1], what is being done)
+N_EXTENDED = 300  # the paper extended MERL's 100 to 400 materials
+
+
+def affine_map(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares affine map (M (d, d), t (d,)) with ``target ~ source @ M + t`` for paired points (n, d)."""
+    design = np.column_stack([source, np.ones(len(source))])
+    solution, *_ = np.linalg.lstsq(design, target, rcond=None)
+    return solution[:-1], solution[-1]
+
+
+def stimulus_positions(basis: PCSpace, stimuli, published: dict[str, np.ndarray]):
+    """Control-space coordinates (n, 5) of rated stimuli, and the RMS residual (5,) of the affine map in L units.
+
+    MERL stimuli take our own projection; synthesized ones (which exist only as published coordinates)
+    go through the affine map from published L to ours fitted on the MERL materials both have.
+    """
+    ours = {name: coordinates(basis.to_lab(c)) for name, c in zip(basis.training_names_, basis.training_coefficients_)}
+    shared = [s for s in published if merl_name(s) in ours]
+    M, t = affine_map(np.array([published[s] for s in shared]), np.array([ours[merl_name(s)] * 100 for s in shared]))
+    residual = np.array([published[s] for s in shared]) @ M + t - np.array([ours[merl_name(s)] * 100 for s in shared])
+    positions = []
+    for s in stimuli:
+        name = merl_name(s)
+        if name in ours:
+            positions.append(ours[name])
+        elif s in published:
+            positions.append((published[s] @ M + t) / 100.0)
+        else:
+            raise KeyError(f"stimulus {s!r} has neither a MERL reconstruction nor published coordinates")
+    return np.array(positions), np.sqrt(np.mean(residual**2, axis=0))
+
+
+def extension_mixtures(hull: Hull, n: int, seed: int = 2016) -> tuple[np.ndarray, np.ndarray]:
+    """Which measured materials each new material of Sec. 3.2 mixes, and how: indices (n, 3), weights (n, 3).
+
+    Points are Gibbs-sampled uniformly in the hull; each becomes the convex combination (fitted in
+    the 5-D space) of its three nearest measured materials (``hull.points_``).
+    """
+    samples = gibbs_sample(hull, n, np.random.default_rng(seed))
+    return convex_combination_of_nearest(hull.points_, samples, k=3)
+
+
+def mixture_sums(basis: PCSpace, values: np.ndarray, rows: slice, indices: np.ndarray, weights: np.ndarray,
+                 batch: int = 50, pool: ThreadPoolExecutor | None = None) -> np.ndarray:
+    """Projection sums (m, 3, K) over the cells ``rows`` of the mixtures ``weights`` (m, k) of ``values[indices]``.
+
+    ``values`` (n, len(rows), 3) are the measured BRDFs at those cells (1/sr). A convex combination
+    of valid BRDFs is a valid BRDF; mixed per cell in float32 as the BRDF values are, projected with
+    :meth:`PCSpace.project_partial` (sum the results over all chunks, then ``finish_projection``).
+    """
+    w = np.asarray(weights).astype(np.float32)
+    out = np.empty((len(indices), 3, basis.n_components))
+
+    def one_batch(start):  # a batch of mixtures at a time bounds the temporaries
+        idx, wb = indices[start : start + batch], w[start : start + batch, :, None, None]
+        mixed = values[idx[:, 0]] * wb[:, 0]
+        for j in range(1, idx.shape[1]):
+            mixed += values[idx[:, j]] * wb[:, j]
+        out[start : start + batch] = basis.project_partial(mixed, rows, overwrite=True)
+
+    # Batches write disjoint rows of ``out``: the same result whichever thread runs which.
+    starts = range(0, len(indices), batch)
+    for _ in (pool.map(one_batch, starts) if pool else map(one_batch, starts)):
+        pass
+    return out
+
+
+def extend_library(basis: PCSpace, hull: Hull, values: np.ndarray, n: int, seed: int = 2016):
+    """Coefficients (n, K, 3) of new materials made as in Sec. 3.2, with their neighbours and weights.
+
+    ``values`` (m, N, 3) are the measured BRDFs at the basis cells (1/sr); see
+    :func:`extension_mixtures` and :func:`mixture_sums`. One pass over the cells in chunks, all
+    mixtures per chunk: no mixed BRDF is ever held at every cell.
+    """
+    indices, weights = extension_mixtures(hull, n, seed)
+    sums = np.zeros((n, 3, basis.n_components))
+    for rows in cell_chunks(len(basis.cells_)):
+        sums += mixture_sums(basis, values[:, rows], rows, indices, weights)
+    return basis.finish_projection(sums), indices, weights
+
+
+def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
+                      progress: Progress | None = None) -> ControlSpace:
+    """The human-rated control space from an upstream data folder (``merl_nbrdf`` and ``serrano2016``).
+
+    Streamed over chunks of cells (:class:`.pcaspace.StreamedFit`): about 0.5 GB of memory at most,
+    the networks' values kept between the two passes in an unnamed temporary file of about 1.3 GB
+    (evaluated again if none can be written). ``progress(fraction, message)``, when given, is
+    called often (fraction from 0 to 1) for a progress bar; ``log`` gets the stage lines.
+    """
+    root = Path(root)
+    started = time.perf_counter()
+    report = progress or (lambda fraction, message: None)
+    log("evaluating the 100 neural MERL reconstructions")
+    report(0.0, "loading the neural MERL reconstructions")
+    cells = basis_cells()
+    source = NbrdfCells(root / "merl_nbrdf", cells)
+    with one_blas_thread(), source:
+        fit = StreamedFit(cells, len(source.names))
+        basis = fit_streamed(source, fit, source.names,
+                             {"source": "merl_nbrdf (neural reconstructions of MERL)",
+                              "n_materials": len(source.names)}, report, share=(0.0, 0.6))
+        log("computing mean opinion scores from the raw surveys")
+        report(0.6, "computing mean opinion scores from the raw surveys")
+        mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
+        positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(root / "serrano2016"))
+        log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
+        log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
+        report(0.62, "fitting 14 RBF functionals")
+        functionals = AttributeFunctionals(random_state=0).fit(positions, mos.scores, ATTRIBUTES)
+        merl_x = coordinates(basis.to_lab(basis.training_coefficients_))
+        merl_hull = Hull(merl_x)
+        log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
+        report(0.7, "extending the library")
+        indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
+        # Pass 2: the components and the projections of all mixtures, chunk by chunk.
+        sums = np.zeros((N_EXTENDED, 3, basis.n_components))
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for i, values in source.again(fit.chunks):
+                fit.add_components(values, i)
+                sums += mixture_sums(basis, values, fit.chunks[i], indices, weights, pool=pool)
+                report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
+    extended = basis.finish_projection(sums)
+    library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
+    library = np.concatenate([basis.training_coefficients_, extended])
+    # The mixtures are sampled inside the MERL hull, but about a quarter of their projections land
+    # outside it (by up to 0.23): the log mapping and the colour transform are not linear in the
+    # BRDF. Each is a valid BRDF (a convex combination of measured ones), so the space's hull is that
+    # of the whole library, and every library material is a start the editor keeps as it is.
+    hull = Hull(coordinates(basis.to_lab(library)))
+    report(0.96, "normalising the attributes over the hull")
+    functionals.set_range(*hull_range(functionals, hull, seed))
+    provenance = {
+        "name": "Serrano et al. 2016",
+        "scores": "human",
+        "ratings": {"source": "Serrano et al. 2016 raw surveys (56,000 ratings)", "stimuli": len(mos.stimuli),
+                    "counts": mos.provenance.get("counts", {})},
+        "positions": {"merl": "projection of the neural reconstructions",
+                      "synthesized": "affine map from the published coordinates",
+                      "affine_residual_rms_L": residual.round(3).tolist()},
+        "seed": seed,
+    }
+    log(f"built in {time.perf_counter() - started:.1f} s")
+    report(1.0, "built")
+    return ControlSpace(basis, hull, functionals, library_names, library, provenance)
+
+
+DEFAULT_SEED = 2016
+
+
+def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSpace:
+    """The embedded default: works offline from the committed code and predictor coefficients alone.
+
+    Basis of the procedural analytic library (:mod:`.library`); attribute scores PREDICTED from each
+    BRDF by the shipped predictor (:mod:`.predictor`), never human ratings; functionals trained on them;
+    hull of the library. Deterministic for a given seed on a given machine.
+    """
+    from ..brdf.library import evaluate_at_cells, procedural_library
+    from ..perception.predictor import load_default, statistic_cells
+
+    started = time.perf_counter()
+    materials = procedural_library(seed)
+    cells = basis_cells()
+    names = [m.name for m in materials]
+    log(f"tabulating {len(materials)} analytic materials")
+    # Streamed as the human-rated space is: the library is evaluated chunk by chunk of cells and
+    # kept between the two passes in a temporary file, never at all cells in memory.
+    fit = StreamedFit(cells, len(materials))
+    evaluate = lambda rows, part: evaluate_at_cells(materials[part], cells[rows])  # noqa: E731
+    with one_blas_thread(), StreamedValues(evaluate, len(materials)) as source:
+        basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
+                                                  "n_materials": len(names)})
+        for i, values in source.again(fit.chunks):
+            fit.add_components(values, i)
+    predictor = load_default()
+    log(f"scores {predictor.label}")
+    # The functionals learn the predictor's linear score (the logit of the predicted score), not the
+    # score: the logistic link is nearly flat at low and high scores, and functionals fitted on the
+    # squashed scores inherited plateaus (|grad metallic| 0.011-0.055 over the whole fabric cluster,
+    # against 0.29 for the library median). The sliders normalise the functionals over the hull, a
+    # monotone map, so slider order and direction are those of the predicted scores.
+    # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
+    read = np.intersect1d(cells, statistic_cells())
+    scores = predictor.linear_scores_brdf(evaluate_at_cells(materials, read), read)
+    x = coordinates(basis.to_lab(basis.training_coefficients_))
+    log("fitting 14 RBF functionals on the predicted scores' logits")
+    functionals = AttributeFunctionals(random_state=0).fit(x, scores, ATTRIBUTES)
+    hull = Hull(x)
+    functionals.set_range(*hull_range(functionals, hull, seed))
+    provenance = {
+        "name": "Built-in library",
+        "scores": "predicted",
+        "ratings": {"source": predictor.label, "stimuli": len(names),
+                    "functional_scale": "logit of the predicted score (the predictor's linear score)"},
+        "families": sorted({m.family for m in materials}),
+        "seed": seed,
+    }
+    # No timings in the provenance: the artefact must be reproducible bit for bit.
+    log(f"built in {time.perf_counter() - started:.1f} s")
+    return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
+
+
+def default_space_path(folder: str | Path) -> Path:
+    """Where the default space is cached in ``folder``: named by the code and predictor versions it depends on."""
+    import hashlib
+
+    from .. import __version__
+    from ..perception.predictor import DEFAULT_COEFFICIENTS
+
+    # The cache key covers everything the space is computed from: the predictor's coefficients and the
+    # core's own code, so an edited core never reuses a stale space.
+    h = hashlib.sha256(DEFAULT_COEFFICIENTS.read_bytes())
+    for source in sorted(Path(__file__).resolve().parents[1].rglob("*.py")):
+        h.update(source.read_bytes())
+    digest = h.hexdigest()[:12]
+    return Path(folder) / f"default-space-{__version__}-{DEFAULT_SEED}-{digest}.npz"
+
+
+def load_or_build_default(folder: str | Path, log: Log = print) -> ControlSpace:
+    """The default space from the cache in ``folder``, built (about half a minute) and cached when missing."""
+    from ..artifact import ArtifactError
+
+    path = default_space_path(folder)
+    if path.is_file():
+        try:
+            return ControlSpace.load(path)
+        except ArtifactError as exc:
+            log(f"rebuilding the default space: {exc}")
+    space = build_default_space(log=log)
+    space.save(path)
+    return space

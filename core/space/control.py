@@ -1,0 +1,217 @@
+"""The perceptual control space as one artefact: basis, hull, functionals, normalisation, library, provenance.
+
+Coordinates ``x`` of the control space are the five CIELab ``L`` values of a BRDF's principal-component
+coefficient triples divided by 100 (Serrano et al. 2016, Sec. 4.2). The functionals map ``x`` to the 14
+attributes; the hull is that of the measured (or library) materials in ``x``; attribute values shown to a
+user are normalised to [0, 1] by each functional's minimum and maximum over the hull, as the authors'
+editor did. The ``library`` holds the coefficients of materials a user can start from.
+
+``provenance["scores"]`` says what the functionals were trained on: ``"human"`` (mean opinion scores of
+a rating study) or ``"predicted"`` (scores computed by a model); every user-facing label derives from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..artifact import ArtifactError, load_npz, one_line, save_npz
+from ..perception.functionals import AttributeFunctionals
+from .hull import Hull, gibbs_sample
+from ..edit.inverse import StackedFunctionals
+from .pca import PCSpace
+
+KIND = "control-space"
+FORMAT_VERSION = 1
+SCORE_KINDS = ("human", "predicted")
+_NORMALISATION_SAMPLES = 5000
+
+
+def coordinates(lab: np.ndarray) -> np.ndarray:
+    """Control-space coordinates (..., 5): the L of per-PC CIELab triples (..., K, 3) divided by 100."""
+    return np.asarray(lab)[..., :5, 0] / 100.0
+
+
+def hull_range(functionals: AttributeFunctionals, hull: Hull, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum and maximum (n_attr,) of each raw functional over the hull: its vertices plus Gibbs samples."""
+    # The extremes of smooth functionals sit mostly on the boundary, which the vertices cover; the
+    # samples find interior ones. Thinning by 4 is plenty for a min/max and keeps this to seconds.
+    samples = gibbs_sample(hull, _NORMALISATION_SAMPLES, np.random.default_rng(seed), thin=4)
+    values = functionals.predict(np.vstack([hull.vertex_points_, samples]))
+    return values.min(axis=0), values.max(axis=0)
+
+
+@dataclass
+class ControlSpace:
+    """A complete, versioned control space. Build one with :func:`core.space.build.build_human_space` or load one."""
+
+    basis: PCSpace
+    hull: Hull
+    functionals: AttributeFunctionals
+    library_names: tuple[str, ...]
+    library_coefficients: np.ndarray  # (n, K, 3) RGB coefficient triples
+    provenance: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        kind = self.provenance.get("scores")
+        if kind not in SCORE_KINDS:
+            raise ValueError(f"provenance['scores'] must be one of {SCORE_KINDS}, got {kind!r}")
+        self.library_coefficients = np.asarray(self.library_coefficients, dtype=np.float64)
+        if self.library_coefficients.shape != (len(self.library_names), self.basis.n_components, 3):
+            raise ValueError(
+                f"library_coefficients must have shape ({len(self.library_names)}, {self.basis.n_components}, 3), "
+                f"got {self.library_coefficients.shape}"
+            )
+        self._stacked = StackedFunctionals(self.functionals)
+
+    # -- labels ---------------------------------------------------------------------------------
+    @property
+    def attributes(self) -> tuple[str, ...]:
+        return tuple(self.functionals.attributes_)
+
+    @property
+    def score_kind(self) -> str:
+        """``"human"`` or ``"predicted"``: what the functionals were trained on."""
+        return self.provenance["scores"]
+
+    @property
+    def label(self) -> str:
+        """One line a user can read: what this space is and how its attributes were obtained."""
+        if self.score_kind == "human":
+            return f"{self.provenance.get('name', 'control space')} (attributes learned from human ratings)"
+        return f"{self.provenance.get('name', 'control space')} (attributes predicted by a model, not rated by people)"
+
+    @property
+    def stacked(self) -> StackedFunctionals:
+        """The functionals in the fast single-point form the inverse solve uses."""
+        return self._stacked
+
+    # -- evaluation -----------------------------------------------------------------------------
+    def attribute_values(self, x: np.ndarray) -> np.ndarray:
+        """Normalised attribute values (..., n_attr), the sliders' [0, 1] scale, at coordinates (..., 5)."""
+        x = np.asarray(x, dtype=np.float64)
+        return self.functionals.predict_normalised(x.reshape(-1, x.shape[-1])).reshape(*x.shape[:-1], -1)
+
+    def mos_values(self, x: np.ndarray) -> np.ndarray:
+        """Raw attribute values (..., n_attr) on the MOS scale the functionals were trained on."""
+        x = np.asarray(x, dtype=np.float64)
+        return self.functionals.predict(x.reshape(-1, x.shape[-1])).reshape(*x.shape[:-1], -1)
+
+    def library_index(self, name: str) -> int:
+        try:
+            return self.library_names.index(name)
+        except ValueError:
+            close = [n for n in self.library_names if name.lower() in n.lower()][:5]
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise KeyError(f"no material {name!r} in this space's library of {len(self.library_names)}{hint}") from None
+
+    # -- persistence ----------------------------------------------------------------------------
+    def fingerprint(self) -> str:
+        """SHA-256 over the basis fingerprint, the hull, the functionals and the library."""
+        h = hashlib.sha256(self.basis.fingerprint().encode())
+        for a in (self.hull.A_, self.hull.b_, self.library_coefficients):
+            h.update(np.ascontiguousarray(a).tobytes())
+        for key, value in sorted(self.functionals.to_arrays().items()):
+            h.update(key.encode() + np.ascontiguousarray(np.asarray(value)).tobytes())
+        return h.hexdigest()
+
+    def save(self, path: str | Path) -> None:
+        """Write the whole space as one versioned ``.npz`` (atomic, no pickle)."""
+        basis_meta, basis_arrays = self.basis.to_parts()
+        arrays = {f"basis.{k}": v for k, v in basis_arrays.items()}
+        arrays.update({f"hull.{k}": v for k, v in self.hull.to_arrays().items()})
+        for key, value in self.functionals.to_arrays().items():
+            value = np.asarray(value)
+            # NaN pads attributes with fewer centres; store a mask so the loader's finiteness check holds.
+            if value.dtype.kind == "f" and np.isnan(value).any():
+                arrays[f"functionals.{key}.nan"] = np.isnan(value)
+                value = np.nan_to_num(value)
+            arrays[f"functionals.{key}"] = value
+        arrays["library.coefficients"] = self.library_coefficients
+        meta = {
+            "basis": basis_meta,
+            "library_names": list(self.library_names),
+            "provenance": self.provenance,
+            "fingerprint": self.fingerprint(),
+        }
+        save_npz(path, KIND, FORMAT_VERSION, meta, arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ControlSpace":
+        """Read a space written by :meth:`save`; every part is validated and the fingerprint checked.
+
+        Raises :class:`ArtifactError` (one line naming the file and the fix) for anything damaged or foreign.
+        """
+        meta, arrays = load_npz(path, KIND, FORMAT_VERSION, _SCHEMA, optional=_OPTIONAL, extra=False)
+        rebuild = "rebuild it with `python -m core build-space`"
+        for key, expected in (("basis", dict), ("library_names", list), ("provenance", dict)):
+            if not isinstance(meta.get(key), expected):
+                raise ArtifactError(f"{path}: header field {key!r} is missing or not a JSON {expected.__name__}; {rebuild}")
+        if not all(isinstance(name, str) for name in meta["library_names"]):
+            raise ArtifactError(f"{path}: header field 'library_names' must hold strings; {rebuild}")
+        basis = PCSpace.from_parts(meta["basis"], _section(arrays, "basis"), source=str(path))
+        n_points, n_facets = len(arrays["hull.points"]), len(arrays["hull.A"])
+        if n_points > _MAX_HULL_POINTS or n_facets > _MAX_HULL_FACETS:
+            raise ArtifactError(f"{path}: its hull has {n_points} points and {n_facets} facets, more than any space "
+                                f"of this project ({_MAX_HULL_POINTS}, {_MAX_HULL_FACETS}); {rebuild}")
+        try:
+            hull = Hull.from_arrays(_section(arrays, "hull"))
+            parts = _section(arrays, "functionals")
+            for key in [k for k in parts if k.endswith(".nan")]:
+                mask = parts.pop(key)
+                if key[:-4] not in parts or mask.shape != parts[key[:-4]].shape:
+                    raise ValueError(f"mask {key!r} does not match its array")
+                parts[key[:-4]] = np.where(mask, np.nan, parts[key[:-4]])
+            functionals = AttributeFunctionals.from_arrays(parts)
+            if functionals.n_features_in_ != hull.points_.shape[1]:
+                raise ValueError(f"functionals take {functionals.n_features_in_} coordinates, the hull has "
+                                 f"{hull.points_.shape[1]}")
+            space = cls(basis, hull, functionals, tuple(meta["library_names"]), arrays["library.coefficients"],
+                        meta["provenance"])
+        except (KeyError, ValueError, TypeError, IndexError, AttributeError, OverflowError) as exc:
+            raise ArtifactError(f"{path}: invalid control space ({one_line(exc)[:300]}); {rebuild}") from None
+        except MemoryError:
+            raise ArtifactError(f"{path}: its arrays do not fit in memory; {rebuild}") from None
+        if space.fingerprint() != meta.get("fingerprint"):
+            raise ArtifactError(f"{path}: contents do not match the fingerprint in its header (corrupt or edited)")
+        return space
+
+    def info(self) -> dict:
+        """A JSON-able summary: label, attributes, CV MSE, library size, provenance."""
+        return {
+            "label": self.label,
+            "scores": self.score_kind,
+            "attributes": list(self.attributes),
+            "cv_mse": dict(zip(self.attributes, np.round(self.functionals.cv_mse_, 5).tolist())),
+            "hull": {"vertices": int(len(self.hull.vertices_)), "facets": int(len(self.hull.A_))},
+            "library": len(self.library_names),
+            "basis_cells": int(len(self.basis.cells_)),
+            "provenance": self.provenance,
+            "fingerprint": self.fingerprint(),
+        }
+
+
+#: Every array of a saved space: (dtype kinds, ndim). The functionals' ``.nan`` masks are optional.
+_SCHEMA = {
+    **{f"basis.{name}": spec for name, spec in PCSpace._SCHEMA.items()},
+    "hull.points": ("f", 2), "hull.vertices": ("iu", 1), "hull.A": ("f", 2), "hull.b": ("f", 1),
+    "functionals.attributes": ("U", 1), "functionals.n_centers": ("iu", 1), "functionals.beta": ("f", 1),
+    "functionals.ridge": ("f", 1), "functionals.normalize": ("b", 1), "functionals.bias": ("b", 1),
+    "functionals.random_state": ("iu", 0), "functionals.cv": ("iu", 0), "functionals.centers": ("f", 3),
+    "functionals.weights": ("f", 2), "functionals.intercept": ("f", 1), "functionals.cv_mse": ("f", 1),
+    "functionals.lo": ("f", 1), "functionals.hi": ("f", 1),
+    "library.coefficients": ("f", 3),
+}
+_OPTIONAL = {"functionals.centers.nan": ("b", 3), "functionals.weights.nan": ("b", 2)}
+# A hull over a library of a few hundred materials has thousands of facets; checking that the facets
+# contain the points costs points x facets, so far larger counts are refused as damage.
+_MAX_HULL_POINTS = 100_000
+_MAX_HULL_FACETS = 2_000_000
+
+
+def _section(arrays: dict, prefix: str) -> dict:
+    start = len(prefix) + 1
+    return {k[start:]: v for k, v in arrays.items() if k.startswith(prefix + ".")}

@@ -1,0 +1,58 @@
+"""What a user points the tools at: a saved space file, or a measured / neural BRDF file to project.
+
+Shared by the command line and the add-on, so both accept the same files and refuse the same ones in
+the same words (every error is a :class:`~core.errors.CoreError`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..artifact import ArtifactError, peek_kind, require_regular_file
+from ..errors import CoreError, UsageError
+
+
+def load_space(path):
+    """A PC basis (:class:`~core.space.pca.PCSpace`) or a whole control space, whichever ``path`` holds.
+
+    Raises :class:`~core.artifact.ArtifactError` naming the file and the problem (missing, a folder or
+    FIFO, not a file this project wrote, damaged).
+    """
+    from .control import KIND as SPACE_KIND
+    from .control import ControlSpace
+    from .pca import PCSpace
+
+    # Before any open: a FIFO would block the read forever, and a folder is not "no such file".
+    require_regular_file(path, "a basis (build-basis) or a control space (build-space, build-default), a .npz file",
+                         ArtifactError)
+    return ControlSpace.load(path) if peek_kind(path) == SPACE_KIND else PCSpace.load(path)
+
+
+def project_file(basis, path: Path) -> np.ndarray:
+    """Coefficients (K, 3) in ``basis`` (a :class:`~core.space.pca.PCSpace`) of a MERL ``.binary`` or neural ``.h5`` file.
+
+    A MERL file's unmeasured cells are left out of the fit. Raises a :class:`~core.errors.CoreError` for
+    an unsupported, missing or unreadable file.
+    """
+    from ..brdf import merl
+    from ..brdf import neural as nbrdf
+    from ..brdf.grid import merl_grid
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".binary", ".h5"):
+        raise UsageError(f"{path}: unsupported file type {suffix!r}; expected a MERL .binary or a neural .h5 file")
+    try:
+        if suffix == ".binary":
+            table = merl.read_binary(path)
+            known = table.measured.reshape(-1)[basis.cells_]
+            return basis.project(basis.cell_values(table.values), known=known)
+        g = merl_grid()
+        model = nbrdf.load(path)
+        return basis.project(model.evaluate_half_diff(g.half[basis.cells_], g.diff[basis.cells_]))
+    except CoreError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from exc
