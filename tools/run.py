@@ -7,10 +7,10 @@
 ``demo`` runs ``tools/demo_blender.py`` (see its ``--help``) with the project's Python, whose ``bpy``
 wheel is Blender 5.0; outputs go to ``out/demo/``.
 
-``test`` runs pytest twice: the whole suite in ``.venv`` (Blender 5.0.1), then the Blender tests
-(``-m blender``) again in ``.venv45`` (Blender 4.5 LTS), the oldest Blender the manifest supports,
-so the add-on is checked against both APIs. ``PM_BLENDER45=0`` skips the second pass. The exit
-code is non-zero when either pass fails.
+``test`` runs pytest twice, side by side: the whole suite in ``.venv`` (Blender 5.0.1), and the
+Blender tests (``-m blender``) again in ``.venv45`` (Blender 4.5 LTS), the oldest Blender the manifest
+supports, so the add-on is checked against both APIs. ``PM_BLENDER45=0`` skips the second pass,
+``PM_SEQUENTIAL=1`` runs it after the first. The exit code is non-zero when either pass fails.
 
 Both virtual environments live beside this checkout and are (re)built when the dependency list in
 ``pyproject.toml`` changes: ``.venv`` gets the dependencies plus the ``test`` extra, ``.venv45`` the
@@ -67,22 +67,55 @@ def ensure_environment(env: Path = VENV, blender: str = "5.0") -> Path:
     return _python(env)
 
 
-def _pytest(python: Path, args: list[str], label: str) -> int:
+def _pytest(python: Path, args: list[str], label: str, log: Path | None = None) -> subprocess.Popen:
+    """Start one pytest pass; its output goes to the terminal, or to ``log`` when given."""
     print(f"==> {label}: {python.relative_to(ROOT)} -m pytest {' '.join(args)}", file=sys.stderr, flush=True)
-    started = time.perf_counter()
-    code = subprocess.run([python, "-m", "pytest", *args], cwd=ROOT).returncode
+    out = None if log is None else log.open("wb")
+    try:
+        return subprocess.Popen([python, "-m", "pytest", *args], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT if out else None)
+    finally:
+        if out is not None:
+            out.close()  # the child holds its own descriptor
+
+
+def _finish(proc: subprocess.Popen, label: str, started: float, log: Path | None = None) -> int:
+    """Wait for a pass, replay its log (when it had one) and report its exit code and wall time."""
+    code = proc.wait()
+    if log is not None:
+        sys.stdout.flush()
+        sys.stdout.buffer.write(log.read_bytes())
+        sys.stdout.flush()
+        log.unlink()
     print(f"==> {label}: exit code {code} in {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
     return code
 
 
 def run_tests(rest: list[str]) -> int:
-    """The whole suite on Blender 5.0, then the Blender tests again on 4.5 LTS."""
-    code = _pytest(ensure_environment(VENV, "5.0"), rest, "Blender 5.0, all tests")
-    if os.environ.get("PM_BLENDER45", "1") == "0":
-        return code
+    """The whole suite on Blender 5.0 and the Blender tests again on 4.5 LTS, side by side.
+
+    The two passes are separate processes with separate environments and temporary folders, so they run
+    at the same time (``PM_SEQUENTIAL=1`` runs them one after the other): most tests are single-threaded,
+    and on CI's two cores the 4.5 pass then costs little wall time beside the 5.0 one. The 4.5 pass's
+    output is held in a log and printed when the 5.0 pass is done, so the two never interleave.
+    """
+    python50 = ensure_environment(VENV, "5.0")
+    blender45 = os.environ.get("PM_BLENDER45", "1") != "0"
+    python45 = ensure_environment(VENV45, "4.5") if blender45 else None
+    sequential = os.environ.get("PM_SEQUENTIAL", "0") == "1"
     # `-m blender` goes last: it keeps the caller's paths and -k, and replaces any -m they gave.
-    args = [*(rest or ["tests/"]), "-m", "blender"]
-    code45 = _pytest(ensure_environment(VENV45, "4.5"), args, "Blender 4.5 LTS, -m blender")
+    args45 = [*(rest or ["tests/"]), "-m", "blender"]
+    label50, label45 = "Blender 5.0, all tests", "Blender 4.5 LTS, -m blender"
+    log45 = ROOT / ".pytest-blender45.log"
+    started = time.perf_counter()
+    proc45 = _pytest(python45, args45, label45, log45) if blender45 and not sequential else None
+    code = _finish(_pytest(python50, rest, label50), label50, started)
+    if not blender45:
+        return code
+    if proc45 is None:
+        started = time.perf_counter()
+        code45 = _finish(_pytest(python45, args45, label45), label45, started)
+    else:
+        code45 = _finish(proc45, label45, started, log45)
     if code45 == 5:  # pytest's "no tests collected": the caller selected no Blender test
         code45 = 0
     return code or code45
