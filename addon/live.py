@@ -34,7 +34,7 @@ from ..core.space.control import coordinates
 from ..core.edit.state import colour_adjusted, edit, slider_targets
 from ..core.perception.ratings import ATTRIBUTES
 from . import guard, nodes, plot, session
-from .properties import N_COMPONENTS, N_LAB, PATH_LENGTH
+from .stored import LAB_SIZE as N_LAB, MAX_COMPONENTS as N_COMPONENTS, PATH_LENGTH
 
 #: Delay between the first slider change and the solve; later changes within it are coalesced.
 DEBOUNCE_S = 0.04

@@ -3,8 +3,9 @@
 
 One layout (:func:`draw_editor`) in three places. From top to bottom: which control space is active
 (and that its attributes are predicted, not rated by people, when they are), the starting material
-with Reset / Revert, the last edit's report, the 14 attribute sliders in the paper's three groups,
-the Base Color controls, the slice plot, and presets / asset. With no space chosen yet it offers the
+with Reset / Revert, the last edit's report, one slider per attribute of the space's vocabulary under
+its group headings (the paper's 14 in its three groups for the built-in and human-rated spaces), the
+Base Color controls, the slice plot, and presets / asset. With no space chosen yet it offers the
 built-in space at once and the human-rated one (from a loaded file, local data or a download).
 Sections are collapsible layout panels (``layout.panel``, Blender 4.2+). ``draw`` reads state only:
 nothing here loads or computes (the presets menu reads each preset's few header fields, cached).
@@ -13,12 +14,9 @@ nothing here loads or computes (the presets menu reads each preset's few header 
 import bpy
 from bpy.types import Menu, Panel
 
-# Relative import: Blender loads the repository root as a package, so the core is a sibling
-# sub-package (``bl_ext.<repo>.perceptual_materials.core``), never a top-level ``core``.
-from ..core.perception.ratings import ATTRIBUTE_LABELS
-from . import live, plot, session, start
+from . import live, plot, session, start, stored
 from .operators import preset_files, preset_fit, preset_info, preset_label
-from .properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
+from .properties import active_material, material_vocabulary
 
 _SPACE_ICONS = {'BUILTIN': 'PACKAGE', 'HUMAN': 'COMMUNITY', 'FILE': 'FILE'}
 
@@ -88,19 +86,25 @@ def _draw_status(layout, material, props) -> None:
         layout.label(text="At the boundary of real materials", icon='INFO')
 
 
-def _draw_attributes(layout, props, loaded) -> None:
+def _draw_attributes(layout, props) -> None:
+    """One slider per attribute of the material's vocabulary (:func:`.properties.material_vocabulary`), by group."""
     header, body = layout.panel("appearance_attributes", default_closed=False)
     header.label(text="Attributes")
     if body is None:
         return
-    for group, names in ATTRIBUTE_GROUPS:
+    vocabulary = material_vocabulary(props)
+    for group, names in vocabulary.groups():
         col = body.column(align=True)
         col.label(text=group)
         for name in names:
+            attribute = vocabulary[name]
+            held = stored.slider_property(props, name)
             row = col.row(align=True)
-            if loaded is not None and name not in loaded.space.attributes:
-                row.enabled = False  # this space has no functional for it
-            row.prop(props, name, text=SHORT_LABELS.get(name, ATTRIBUTE_LABELS[name]), slider=True)
+            if held is None:  # not written yet: the next start or solve makes it (a panel cannot)
+                row.enabled = False
+                row.label(text=attribute.shown_label)
+            else:
+                row.prop(held[0], held[1], text=attribute.shown_label, slider=True)
 
 
 def _draw_colour(layout, props) -> None:
@@ -159,7 +163,7 @@ def draw_editor(layout, context) -> None:
             _draw_space(layout, props, loaded)
             _draw_source(layout, props)
             _draw_status(layout, material, props)
-            _draw_attributes(layout, props, loaded)
+            _draw_attributes(layout, props)
             _draw_colour(layout, props)
             _draw_plot(layout, material, props)
             _draw_presets(layout)

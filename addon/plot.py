@@ -1,8 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The slice plot: one attribute's functional on a 2-D slice of the control space, with the edit path.
 
-The slice passes through the material's current point ``x`` (five coordinates) and spans two of its
-coordinates (``plot_x``, ``plot_y`` on the material); the other three stay at their current values.
+The slice passes through the material's current point ``x`` (one coordinate per component of the
+space's basis) and spans two of its coordinates (``plot_x``, ``plot_y`` on the material); the others
+stay at their current values.
 Each pixel shows the normalised attribute value (viridis: purple for 0 to yellow for 1);
 points of the slice outside the hull of real materials are dimmed, because the solve never goes there.
 The path of the last edits is drawn as a light polyline and the current point as a white dot.
@@ -20,8 +21,7 @@ import bpy.utils.previews
 import numpy as np
 
 from ..core.space.control import coordinates
-from . import guard
-from .properties import N_COMPONENTS
+from . import guard, stored
 
 #: Side of the plot in pixels.
 SIZE = 64
@@ -131,8 +131,8 @@ def slice_pixels(space, x: np.ndarray, attribute: str, axes: tuple[int, int] = (
                  path: np.ndarray | None = None, size: int = SIZE) -> np.ndarray:
     """RGBA display pixels (size, size, 4) float32, bottom row first, of the slice plot (module docstring).
 
-    ``x`` (5,) is the current point (finite; ValueError otherwise), ``attribute`` a key of the space's
-    functionals, ``axes`` the two coordinates spanned (horizontal, vertical), ``path`` (n, 5) earlier
+    ``x`` (K,) is the current point (finite; ValueError otherwise), ``attribute`` a key of the space's
+    functionals, ``axes`` the two coordinates spanned (horizontal, vertical), ``path`` (n, K) earlier
     points, oldest first. Far-away and non-finite path points cost no more than near ones: the path is
     clipped to the plot (at most :data:`PATH_POINTS` points), non-finite ones are skipped, and a current
     point outside the plot is not drawn.
@@ -263,21 +263,23 @@ def update(material, space) -> bool:
     """Draw the material's plot now from its stored state; False when the state has no point yet."""
     if _previews is None:
         return False
-    from .live import current_lab
+    from .live import check_stored  # a cycle plot -> live -> plot, until the check moves to .stored
 
     props = material.perceptual
     attribute = props.active_attribute
     if attribute not in space.attributes:
         attribute = space.attributes[0]
-    lab = current_lab(props)  # raises StoredStateError (a ValueError) when the stored Lab is damaged
+    check_stored(props)  # raises StoredStateError (a ValueError) when the stored Lab is damaged
+    n = space.n_components
+    lab = stored.stored_lab(props, n)
     path = None
-    if len(props.path) > 1:  # one bulk read; a script may have stored more points than the UI keeps
-        flat = np.empty(len(props.path) * N_COMPONENTS)
-        props.path.foreach_get("x", flat)
-        path = flat.reshape(-1, N_COMPONENTS)[-PATH_POINTS:]
+    if len(props.path) > 1:  # a script may have stored more points than the UI keeps
+        path = stored.path_points(props, n)[-PATH_POINTS:]
     axes = (int(props.plot_x), int(props.plot_y))
+    if max(axes) >= n:  # a space of fewer components than the axes chosen for another one
+        axes = (0, 1)
     if axes[0] == axes[1]:
-        axes = (axes[0], (axes[0] + 1) % len(lab))
+        axes = (axes[0], (axes[0] + 1) % n)
     pixels = slice_pixels(space, coordinates(lab), attribute, axes, path)
     key = _key(material)
     image = _previews.get(key) or _previews.new(key)

@@ -441,15 +441,25 @@ def peek_kind(path: str | os.PathLike) -> str | None:
 def load_npz(path: str | os.PathLike, kind: str, version: int, schema: Mapping[str, tuple], *,
              optional: Mapping[str, tuple] | None = None, extra: bool = True,
              max_bytes: int = MAX_NPZ_BYTES) -> tuple[dict, dict]:
-    """Load an archive written by :func:`save_npz`, checking kind, version and every array.
+    """Load an archive written by :func:`save_npz` in format ``version``; see :func:`load_npz_versions`."""
+    _, meta, arrays = load_npz_versions(path, kind, (version,), schema, optional=optional, extra=extra,
+                                        max_bytes=max_bytes)
+    return meta, arrays
+
+
+def load_npz_versions(path: str | os.PathLike, kind: str, versions: tuple[int, ...], schema: Mapping[str, tuple], *,
+                      optional: Mapping[str, tuple] | None = None, extra: bool = True,
+                      max_bytes: int = MAX_NPZ_BYTES) -> tuple[int, dict, dict]:
+    """Load an archive written by :func:`save_npz`, checking kind, version (one of ``versions``) and every array.
 
     ``schema`` maps required array names to ``(dtype kind chars, ndim)``, e.g. ``{"Q": ("f", 2)}``;
     ``optional`` names arrays that may be absent. Other members are refused unless ``extra`` (then
     they are bounded like the rest). Before any data is decompressed every member's ``.npy`` header is
     read and checked: dtype (never an object array), dimensions, that the declared shape accounts for
     the member's size, the compression ratio, and that all arrays together stay within ``max_bytes``.
-    Float arrays must be finite. Returns ``(meta, arrays)``. Raises :class:`ArtifactError` (one line,
-    naming the file, the problem and the fix) for any damaged, foreign or oversize file.
+    Float arrays must be finite. Raises :class:`ArtifactError` (one line,
+    naming the file, the problem and the fix) for any damaged, foreign or oversize file. Returns
+    ``(version, meta, arrays)``: the format version found (a reader migrating older files needs it).
     """
     path = Path(path)
     hint = _HINT.format(kind=kind)
@@ -466,8 +476,9 @@ def load_npz(path: str | os.PathLike, kind: str, version: int, schema: Mapping[s
                 shown = repr(found) if isinstance(found, str) else "no valid kind"
                 raise ArtifactError(f"{path}: holds {shown[:80]}, not a {kind!r}; pass a {kind} file")
             found_version = header.get("format_version")
-            if found_version != version or isinstance(found_version, bool):
-                raise fail(f"{kind} format version {str(found_version)[:40]}, this code reads version {version}")
+            if found_version not in versions or isinstance(found_version, bool):
+                reads = "version " + " or ".join(map(str, versions))
+                raise fail(f"{kind} format version {str(found_version)[:40]}, this code reads {reads}")
             meta = header.get("meta", {})
             if not isinstance(meta, dict):
                 raise fail(f"header field 'meta' is a JSON {type(meta).__name__}, not an object")
@@ -486,7 +497,7 @@ def load_npz(path: str | os.PathLike, kind: str, version: int, schema: Mapping[s
             raise fail("does not fit in memory") from None
         if not finite:
             raise fail(f"array {name!r} contains NaN or infinity")
-    return meta, arrays
+    return found_version, meta, arrays
 
 
 def _check_members(archive, members, schema, optional, extra, max_bytes, fail) -> dict[str, _Member]:

@@ -125,3 +125,32 @@ def default_space():
     from core.space.build import build_default_space
 
     return build_default_space(log=lambda message: None)
+
+
+def make_custom_space(base, names=("warm", "wet", "dusty")):
+    """A control space of another study: ``base``'s basis, hull and library, functionals for ``names`` (~1 s).
+
+    Its scores are ``base``'s first ``len(names)`` attributes at the library's coordinates, renamed: what
+    matters is that the keys are not the paper's, so the space brings its own vocabulary.
+    """
+    from core.perception.functionals import AttributeFunctionals
+    from core.perception.vocabulary import Attribute, Vocabulary
+    from core.space.control import ControlSpace, coordinates, hull_range
+
+    x = coordinates(base.basis.to_lab(base.library_coefficients))
+    scores = base.functionals.predict(x)[:, :len(names)]
+    functionals = AttributeFunctionals(n_centers=6, betas=(0.5,), ridges=(0.03,)).fit(x, scores, names)
+    functionals.set_range(*hull_range(functionals, base.hull))
+    groups = ("Feel", "Feel", "Surface")
+    vocabulary = Vocabulary(tuple(
+        Attribute(n, n.capitalize() + "-looking", groups[i % 3], f"How {n} the material looks to the study's raters.",
+                  n[:3].upper() if i == 0 else "")
+        for i, n in enumerate(names)))
+    return ControlSpace(base.basis, base.hull, functionals, base.library_names, base.library_coefficients,
+                        {"name": "custom study space", "scores": "human"}, vocabulary)
+
+
+@pytest.fixture(scope="session")
+def custom_space(synthetic_space):
+    """A 3-attribute control space (warm, wet, dusty) with its own vocabulary (see make_custom_space)."""
+    return make_custom_space(synthetic_space)

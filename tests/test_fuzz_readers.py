@@ -35,6 +35,7 @@ from core.brdf import neural as nbrdf
 from core.edit import presets
 from core.perception import ratings
 from core.artifact import load_npz, peek_kind, save_npz
+from core.space.control import FORMAT_VERSION as CONTROL_FORMAT_VERSION
 from core.space.control import ControlSpace, coordinates
 from core.errors import CoreError
 from core.perception.functionals import AttributeFunctionals
@@ -287,7 +288,7 @@ def _parts(space: ControlSpace, which: str):
     arrays.update({f"functionals.{k}": np.asarray(v) for k, v in space.functionals.to_arrays().items()})
     arrays["library.coefficients"] = space.library_coefficients
     meta = {"basis": basis_meta, "library_names": list(space.library_names), "provenance": space.provenance,
-            "fingerprint": space.fingerprint()}
+            "vocabulary": space.vocabulary.to_json(), "fingerprint": space.fingerprint()}
     del path
     return "control-space", meta, arrays
 
@@ -302,16 +303,17 @@ def test_wrong_kind_version_and_array_contents(tmp_path, artefacts, which):
     kind, meta, arrays = _parts(space, which)
     read = _load(which)
     path = tmp_path / "x.npz"
-    save_npz(path, kind, 1, meta, arrays)
+    current = 1 if which == "basis" else CONTROL_FORMAT_VERSION  # a control space's file is format 2
+    save_npz(path, kind, current, meta, arrays)
     assert isinstance(check(read, path), (PCSpace, ControlSpace))  # the rebuilt parts are valid as they are
 
-    def case(*words, kind=kind, version=1, meta=meta, arrays=arrays):
+    def case(*words, kind=kind, version=current, meta=meta, arrays=arrays):
         save_npz(path, kind, version, meta, arrays)
         return check_error(read, path, *words)
 
     case("not a", kind="other-kind")
     case("holds", kind=5)
-    case("format version 2", version=2)
+    case(f"format version {current + 1}", version=current + 1)
     case("format version", version=True)
     prefix = "basis." if which == "space" else ""
     for i, (name, array) in enumerate(arrays.items()):

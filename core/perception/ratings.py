@@ -51,6 +51,7 @@ import numpy as np
 
 from ..artifact import MissingFileError, NotAFileError, parse_json, read_regular_file, write_text_atomic
 from ..errors import CoreError
+from .vocabulary import PAPER
 
 __all__ = [
     "ATTRIBUTES",
@@ -107,47 +108,15 @@ def _read_text(path: Path, what: str, max_bytes: int) -> str:
 # ---------------------------------------------------------------------------------------------------------------
 # Attributes
 
-#: The 14 attribute keys, in the paper's order (that of ``serrano2016/attributes.txt``).
-ATTRIBUTES: tuple[str, ...] = (
-    "plastic", "rubber", "metallic", "fabric", "ceramic", "soft", "hard",
-    "matte", "glossy", "bright", "rough", "refstrng", "refsharp", "reftint",
-)
+#: The 14 attribute keys, in the paper's order (that of ``serrano2016/attributes.txt``). The attributes'
+#: labels, groups and descriptions are data: :data:`.vocabulary.PAPER`, which these three views read.
+ATTRIBUTES: tuple[str, ...] = PAPER.names
 
 #: Human-readable name of each attribute key, as the paper writes it.
-ATTRIBUTE_LABELS: dict[str, str] = {
-    "plastic": "Plastic-like",
-    "rubber": "Rubber-like",
-    "metallic": "Metallic-like",
-    "fabric": "Fabric-like",
-    "ceramic": "Ceramic-like",
-    "soft": "Soft",
-    "hard": "Hard",
-    "matte": "Matte",
-    "glossy": "Glossy",
-    "bright": "Bright",
-    "rough": "Rough",
-    "refstrng": "Strength of reflections",
-    "refsharp": "Sharpness of reflections",
-    "reftint": "Tint of reflections",
-}
+ATTRIBUTE_LABELS: dict[str, str] = {a.name: a.label for a in PAPER}
 
 #: One sentence per attribute telling a user what raising it does to a material's look.
-ATTRIBUTE_TOOLTIPS: dict[str, str] = {
-    "plastic": "How much the material looks like plastic: a smooth coloured body under a clear, glossy coat.",
-    "rubber": "How much the material looks like rubber: a low, soft sheen with broad, dim highlights.",
-    "metallic": "How much the material looks like metal: strong, coloured reflections and little diffuse colour.",
-    "fabric": "How much the material looks like cloth: matte, with a soft sheen at grazing angles.",
-    "ceramic": "How much the material looks like glazed ceramic or porcelain: a smooth body under a shiny glaze.",
-    "soft": "How soft the surface would feel to the touch, judged from its look.",
-    "hard": "How hard and rigid the surface would feel to the touch, judged from its look.",
-    "matte": "How flat and non-shiny the surface looks: light is scattered evenly, with no visible highlights.",
-    "glossy": "How shiny the surface looks: how clearly it shows highlights and reflections.",
-    "bright": "How light the material looks overall: how much of the light falling on it it sends back.",
-    "rough": "How rough the surface looks: blurred, spread-out highlights instead of crisp ones.",
-    "refstrng": "How intense the reflections of the surroundings are on the surface.",
-    "refsharp": "How crisp the reflections are: sharp mirror-like images versus blurry smears.",
-    "reftint": "How much the reflections take on the material's own colour instead of the light's colour.",
-}
+ATTRIBUTE_TOOLTIPS: dict[str, str] = {a.name: a.description for a in PAPER}
 
 #: MERL stimuli are named ``<merl-name>_5PCs`` (rendered from their first five principal components).
 MERL_SUFFIX = "_5PCs"

@@ -41,7 +41,7 @@ from ..space.pca import MAX_ANGLE_DEG, PCSpace, basis_cells
 
 KIND = "demo-summary"
 FORMAT_VERSION = 1
-N_COMPONENTS = 5
+N_COMPONENTS = PCSpace().n_components  # the basis's own default (the paper's five), not a second constant
 PHI_STRIDE = 2
 QUICK_PHI_STRIDE = 6
 QUICK_PER_FAMILY = 3

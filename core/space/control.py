@@ -1,13 +1,19 @@
 """The perceptual control space as one artefact: basis, hull, functionals, normalisation, library, provenance.
 
-Coordinates ``x`` of the control space are the five CIELab ``L`` values of a BRDF's principal-component
-coefficient triples divided by 100 (Serrano et al. 2016, Sec. 4.2). The functionals map ``x`` to the 14
-attributes; the hull is that of the measured (or library) materials in ``x``; attribute values shown to a
+Coordinates ``x`` of the control space are the CIELab ``L`` values of a BRDF's principal-component
+coefficient triples divided by 100 (Serrano et al. 2016, Sec. 4.2), one per component of the basis (the
+paper's five). The functionals map ``x`` to the attributes of the space's :attr:`~ControlSpace.vocabulary`
+(the paper's 14, or a study's own); the hull is that of the measured (or library) materials in ``x``; attribute values shown to a
 user are normalised to [0, 1] by each functional's minimum and maximum over the hull, as the authors'
 editor did. The ``library`` holds the coefficients of materials a user can start from.
 
 ``provenance["scores"]`` says what the functionals were trained on: ``"human"`` (mean opinion scores of
 a rating study) or ``"predicted"`` (scores computed by a model); every user-facing label derives from it.
+
+File format versions: 2 stores the vocabulary (names, labels, groups, descriptions, short labels) in the
+header. Version 1 had none: such a file still loads when its attributes are keys of the paper's vocabulary,
+which it then gets (:func:`.vocabulary.default_for`; a migration, nothing else differs), and is refused with
+a one-line "rebuild it" otherwise.
 """
 
 from __future__ import annotations
@@ -18,21 +24,24 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifact import ArtifactError, load_npz, one_line, save_npz
+from ..artifact import ArtifactError, load_npz_versions, one_line, save_npz
 from ..perception.functionals import AttributeFunctionals
+from ..perception.vocabulary import PAPER, Vocabulary, VocabularyError, default_for
 from .hull import Hull, gibbs_sample
 from ..edit.inverse import StackedFunctionals
 from .pca import PCSpace
 
 KIND = "control-space"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Older format versions :meth:`ControlSpace.load` still reads (see the module docstring).
+MIGRATED_VERSIONS = (1,)
 SCORE_KINDS = ("human", "predicted")
 _NORMALISATION_SAMPLES = 5000
 
 
 def coordinates(lab: np.ndarray) -> np.ndarray:
-    """Control-space coordinates (..., 5): the L of per-PC CIELab triples (..., K, 3) divided by 100."""
-    return np.asarray(lab)[..., :5, 0] / 100.0
+    """Control-space coordinates (..., K): the L of per-PC CIELab triples (..., K, 3) divided by 100."""
+    return np.asarray(lab)[..., 0] / 100.0
 
 
 def hull_range(functionals: AttributeFunctionals, hull: Hull, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -54,6 +63,9 @@ class ControlSpace:
     library_names: tuple[str, ...]
     library_coefficients: np.ndarray  # (n, K, 3) RGB coefficient triples
     provenance: dict = field(default_factory=dict)
+    #: Labels, groups and descriptions of the functionals' attributes, in their order; None: the default
+    #: for their keys (:func:`.vocabulary.default_for`: the paper's entries for the paper's keys).
+    vocabulary: Vocabulary | None = None
 
     def __post_init__(self):
         kind = self.provenance.get("scores")
@@ -65,12 +77,24 @@ class ControlSpace:
                 f"library_coefficients must have shape ({len(self.library_names)}, {self.basis.n_components}, 3), "
                 f"got {self.library_coefficients.shape}"
             )
+        names = tuple(self.functionals.attributes_)
+        if self.vocabulary is None:
+            self.vocabulary = default_for(names)
+        if not isinstance(self.vocabulary, Vocabulary) or self.vocabulary.names != names:
+            shown = self.vocabulary.names if isinstance(self.vocabulary, Vocabulary) else type(self.vocabulary).__name__
+            raise ValueError(f"the vocabulary must name the functionals' attributes {names} in order, got {shown}")
         self._stacked = StackedFunctionals(self.functionals)
 
     # -- labels ---------------------------------------------------------------------------------
     @property
     def attributes(self) -> tuple[str, ...]:
+        """The attribute keys, in the functionals' (and the vocabulary's) order."""
         return tuple(self.functionals.attributes_)
+
+    @property
+    def n_components(self) -> int:
+        """Number of coordinates: the basis's principal components."""
+        return int(self.basis.n_components)
 
     @property
     def score_kind(self) -> str:
@@ -91,7 +115,7 @@ class ControlSpace:
 
     # -- evaluation -----------------------------------------------------------------------------
     def attribute_values(self, x: np.ndarray) -> np.ndarray:
-        """Normalised attribute values (..., n_attr), the sliders' [0, 1] scale, at coordinates (..., 5)."""
+        """Normalised attribute values (..., n_attr), the sliders' [0, 1] scale, at coordinates (..., K)."""
         x = np.asarray(x, dtype=np.float64)
         return self.functionals.predict_normalised(x.reshape(-1, x.shape[-1])).reshape(*x.shape[:-1], -1)
 
@@ -110,7 +134,12 @@ class ControlSpace:
 
     # -- persistence ----------------------------------------------------------------------------
     def fingerprint(self) -> str:
-        """SHA-256 over the basis fingerprint, the hull, the functionals and the library."""
+        """SHA-256 over the basis fingerprint, the hull, the functionals and the library.
+
+        The vocabulary's texts are left out on purpose: they change no number, so a space relabelled (or
+        migrated from format 1) stays the space its edits and presets were made in. Its keys are covered,
+        as the functionals' attribute names.
+        """
         h = hashlib.sha256(self.basis.fingerprint().encode())
         for a in (self.hull.A_, self.hull.b_, self.library_coefficients):
             h.update(np.ascontiguousarray(a).tobytes())
@@ -135,6 +164,7 @@ class ControlSpace:
             "basis": basis_meta,
             "library_names": list(self.library_names),
             "provenance": self.provenance,
+            "vocabulary": self.vocabulary.to_json(),
             "fingerprint": self.fingerprint(),
         }
         save_npz(path, KIND, FORMAT_VERSION, meta, arrays)
@@ -144,8 +174,10 @@ class ControlSpace:
         """Read a space written by :meth:`save`; every part is validated and the fingerprint checked.
 
         Raises :class:`ArtifactError` (one line naming the file and the fix) for anything damaged or foreign.
+        A format-1 file (no vocabulary) is migrated as the module docstring says.
         """
-        meta, arrays = load_npz(path, KIND, FORMAT_VERSION, _SCHEMA, optional=_OPTIONAL, extra=False)
+        version, meta, arrays = load_npz_versions(path, KIND, (FORMAT_VERSION, *MIGRATED_VERSIONS), _SCHEMA,
+                                                  optional=_OPTIONAL, extra=False)
         rebuild = "rebuild it with `python -m core build-space`"
         for key, expected in (("basis", dict), ("library_names", list), ("provenance", dict)):
             if not isinstance(meta.get(key), expected):
@@ -169,8 +201,11 @@ class ControlSpace:
             if functionals.n_features_in_ != hull.points_.shape[1]:
                 raise ValueError(f"functionals take {functionals.n_features_in_} coordinates, the hull has "
                                  f"{hull.points_.shape[1]}")
+            vocabulary = _vocabulary(path, version, meta, tuple(functionals.attributes_), rebuild)
             space = cls(basis, hull, functionals, tuple(meta["library_names"]), arrays["library.coefficients"],
-                        meta["provenance"])
+                        meta["provenance"], vocabulary)
+        except ArtifactError:
+            raise
         except (KeyError, ValueError, TypeError, IndexError, AttributeError, OverflowError) as exc:
             raise ArtifactError(f"{path}: invalid control space ({one_line(exc)[:300]}); {rebuild}") from None
         except MemoryError:
@@ -210,6 +245,25 @@ _OPTIONAL = {"functionals.centers.nan": ("b", 3), "functionals.weights.nan": ("b
 # contain the points costs points x facets, so far larger counts are refused as damage.
 _MAX_HULL_POINTS = 100_000
 _MAX_HULL_FACETS = 2_000_000
+
+
+def _vocabulary(path, version: int, meta: dict, names: tuple[str, ...], rebuild: str) -> Vocabulary:
+    """The vocabulary of a loaded file: its header's (format 2), or the paper's for a format-1 file of paper keys."""
+    if version == FORMAT_VERSION:
+        try:
+            vocabulary = Vocabulary.from_json(meta.get("vocabulary"), "its header field 'vocabulary'")
+        except VocabularyError as exc:
+            raise ArtifactError(f"{path}: {one_line(exc)[:300]}; {rebuild}") from None
+        if vocabulary.names != names:
+            raise ArtifactError(f"{path}: its vocabulary names {', '.join(vocabulary.names)[:200]}, its functionals "
+                                f"{', '.join(names)[:200]}; {rebuild}")
+        return vocabulary
+    foreign = [n for n in names if n not in PAPER]
+    if foreign:
+        raise ArtifactError(f"{path}: a format-{version} control space with attributes outside the paper's "
+                            f"({', '.join(foreign)[:200]}) and no vocabulary; rebuild it with "
+                            "`python -m core build-default` or `python -m core build-space`")
+    return default_for(names)
 
 
 def _section(arrays: dict, prefix: str) -> dict:
