@@ -90,7 +90,7 @@ _OTHER_NUMBERS = 1000
 
 
 def _attribute_items(self, context):
-    vocabulary = material_vocabulary(self)
+    vocabulary = PAPER if self is None else material_vocabulary(self)  # None: asked of the class, no material
     items = _ITEMS.get(vocabulary)
     if items is None:
         items = _ITEMS[vocabulary] = tuple(

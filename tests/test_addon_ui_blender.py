@@ -694,7 +694,7 @@ def test_edit_panels_show_space_sliders_colour_plot_and_presets(ui, panel):
     assert any(args == ["appearance.load_space"] and kwargs.get("text") for args, kwargs in calls_of(calls, "operator"))
 
 
-def test_slider_labels_and_tooltips_come_from_the_ratings_module(ui):
+def test_slider_labels_come_from_the_paper_vocabulary(ui):
     calls = steps(ui, "draw_edited")["APPEARANCE_PT_main"]
     texts = {args[1]: kwargs.get("text") for args, kwargs in calls_of(calls, "prop")}
     assert texts["glossy"] == "Glossy" and texts["refsharp"] == "Sharpness" and texts["plastic"] == "Plastic-like"

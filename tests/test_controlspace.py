@@ -37,6 +37,14 @@ def test_labels_say_what_the_scores_are(space):
                      {"scores": "rated"})
 
 
+def test_coordinates_have_one_value_per_component_of_the_basis(space):
+    lab = space.basis.to_lab(space.library_coefficients[0])
+    assert space.n_components == space.basis.n_components == len(lab) == 5
+    np.testing.assert_array_equal(coordinates(lab), lab[:, 0] / 100.0)
+    assert coordinates(lab[:3]).shape == (3,)  # a basis of three components: three coordinates
+    assert coordinates(np.stack([lab, lab])).shape == (2, 5)
+
+
 def test_normalised_values_span_the_unit_interval_over_the_hull(space):
     values = space.attribute_values(space.hull.vertex_points_)
     assert values.min() >= -1e-9 and values.max() <= 1 + 1e-9

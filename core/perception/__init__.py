@@ -1,1 +1,2 @@
-"""Perception: survey ratings and their mean opinion scores, RBF functionals, the attribute predictor."""
+"""Perception: the attributes' vocabulary, survey ratings and their mean opinion scores, RBF functionals, the
+attribute predictor."""

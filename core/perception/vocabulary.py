@@ -175,7 +175,8 @@ class Vocabulary:
 
 def _plain(name: str) -> Attribute:
     label = str(name).replace("_", " ").capitalize()
-    return Attribute(name, label, GENERIC_GROUP, f"How {label.lower()} the material looks, on this space's rating scale.")
+    return Attribute(name, label, GENERIC_GROUP,
+                     f"How {label.lower()} the material looks, on this space's rating scale.")
 
 
 def default_for(names: Sequence[str]) -> Vocabulary:
@@ -201,10 +202,12 @@ PAPER = Vocabulary((
     Attribute("hard", "Hard", _VISUAL, "How hard and rigid the surface would feel to the touch, judged from its look."),
     Attribute("matte", "Matte", _VISUAL,
               "How flat and non-shiny the surface looks: light is scattered evenly, with no visible highlights."),
-    Attribute("glossy", "Glossy", _VISUAL, "How shiny the surface looks: how clearly it shows highlights and reflections."),
+    Attribute("glossy", "Glossy", _VISUAL,
+              "How shiny the surface looks: how clearly it shows highlights and reflections."),
     Attribute("bright", "Bright", _VISUAL,
               "How light the material looks overall: how much of the light falling on it it sends back."),
-    Attribute("rough", "Rough", _VISUAL, "How rough the surface looks: blurred, spread-out highlights instead of crisp ones."),
+    Attribute("rough", "Rough", _VISUAL,
+              "How rough the surface looks: blurred, spread-out highlights instead of crisp ones."),
     Attribute("refstrng", "Strength of reflections", _REFLECTIONS,
               "How intense the reflections of the surroundings are on the surface.", "Strength"),
     Attribute("refsharp", "Sharpness of reflections", _REFLECTIONS,

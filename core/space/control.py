@@ -3,9 +3,9 @@
 Coordinates ``x`` of the control space are the CIELab ``L`` values of a BRDF's principal-component
 coefficient triples divided by 100 (Serrano et al. 2016, Sec. 4.2), one per component of the basis (the
 paper's five). The functionals map ``x`` to the attributes of the space's :attr:`~ControlSpace.vocabulary`
-(the paper's 14, or a study's own); the hull is that of the measured (or library) materials in ``x``; attribute values shown to a
-user are normalised to [0, 1] by each functional's minimum and maximum over the hull, as the authors'
-editor did. The ``library`` holds the coefficients of materials a user can start from.
+(the paper's 14, or a study's own); the hull is that of the measured (or library) materials in ``x``;
+attribute values shown to a user are normalised to [0, 1] by each functional's minimum and maximum over
+the hull, as the authors' editor did. The ``library`` holds the coefficients of materials a user can start from.
 
 ``provenance["scores"]`` says what the functionals were trained on: ``"human"`` (mean opinion scores of
 a rating study) or ``"predicted"`` (scores computed by a model); every user-facing label derives from it.
