@@ -9,9 +9,9 @@ before it (tests/test_layers.py checks this):
 - ``upstream``: locating, verifying and downloading the public data; the authors' published numbers.
 - ``perception``: survey ratings and mean opinion scores, RBF functionals, the attribute predictor.
 - ``space``: the log-relative PC space, its basis, the hull of real materials, control spaces.
-- ``edit``: the inverse solve, edit state and colour, presets, gamut guidance, similarity, analytic spaces.
 - ``bake``: a tabulated BRDF as shader lobes; the lookup-texture file.
 - ``render``: the numpy reference renderer, HDRIs, image differences, validation against Cycles.
+- ``edit``: the inverse solve, edit state and colour, presets, gamut guidance, similarity, analytic spaces.
 - ``report``: the paper's figures from the data; the headless PCA demo.
 - ``cli``: ``python -m core ...``, the top layer.
 """

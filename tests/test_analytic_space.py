@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from core.brdf import analytic as an
+from core.cli import analytic as analytic_cli
 from core.edit import analytic as A
 from core.errors import CoreError
 from core.brdf.grid import merl_grid
@@ -128,7 +129,7 @@ def test_cli_from_a_space(synthetic_space, tmp_path, capsys):
     space_path, out = tmp_path / "space.npz", tmp_path / "analytic.npz"
     synthetic_space.save(space_path)
     parser = argparse.ArgumentParser()
-    A.add_cli(parser.add_subparsers())
+    analytic_cli.add_cli(parser.add_subparsers())
     args = parser.parse_args(["analytic-functionals", "--library-space", str(space_path), "--out", str(out),
                               "--cells", "800"])
     assert args.func(args) == 0

@@ -349,11 +349,12 @@ def test_closed_pipe_exits_quietly(argv, tmp_path, artefacts):
 def _main_with(monkeypatch, capsys, exc):
     """Exit code and stderr of ``main`` when a sub-command (``info``) raises ``exc``."""
     from core import cli
+    from core.cli import spaces
 
     def boom(args):
         raise exc
 
-    monkeypatch.setattr(cli, "cmd_info", boom)  # build_parser, called by main, picks it up
+    monkeypatch.setattr(spaces, "cmd_info", boom)  # build_parser, called by main, picks it up
     code = cli.main(["info", "x.npz"])
     return code, capsys.readouterr().err
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from core.cli import data as data_cli
 from core.upstream import store as data
 from core.artifact import ArtifactError
 from core.upstream.store import DataNotFoundError, DownloadCancelled, DownloadError
@@ -571,7 +572,7 @@ def test_bad_manifest_is_rejected(tmp_path):
 
 def _cli(argv):
     parser = argparse.ArgumentParser(prog="core")
-    data.add_cli(parser.add_subparsers(dest="command", required=True))
+    data_cli.add_cli(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -11,6 +11,7 @@ import struct
 import numpy as np
 import pytest
 
+from core.cli import demo as demo_cli
 from core.report import demo
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -22,7 +23,7 @@ def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "out"
     buffer = io.StringIO()
     with contextlib.redirect_stdout(buffer):
-        rc = demo.main(["--out", str(out), "--quick"])
+        rc = demo_cli.main(["--out", str(out), "--quick"])
     return rc, out, buffer.getvalue()
 
 
@@ -82,15 +83,15 @@ def test_summary_is_labelled_analytic_not_human_rated(quick_run):
 def test_add_cli_registers_the_demo_command():
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command", required=True)
-    demo.add_cli(sub)
+    demo_cli.add_cli(sub)
     args = parser.parse_args(["demo", "--out", "somewhere", "--quick", "--seed", "3"])
-    assert args.func is demo.cmd_demo
+    assert args.func is demo_cli.cmd_demo
     assert args.quick and args.seed == 3 and str(args.out) == "somewhere"
 
 
 def test_out_that_is_a_file_is_a_one_line_error(tmp_path, capsys):
     target = tmp_path / "taken"
     target.write_text("not a folder")
-    assert demo.main(["--out", str(target), "--quick"]) == 1
+    assert demo_cli.main(["--out", str(target), "--quick"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error:") and "not a directory" in err

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.cli import mos as mos_cli
 from core.perception import ratings
 from core.perception.ratings import ATTRIBUTES, RatingsTable
 
@@ -412,7 +413,7 @@ def test_csv_lists_every_problem_at_once(tmp_path):
 
 def _cli(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="core")
-    ratings.add_cli(parser.add_subparsers(dest="command", required=True))
+    mos_cli.add_cli(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     return args.func(args)
 

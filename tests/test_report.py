@@ -112,10 +112,11 @@ def test_rating_variance(tmp_path):
 
 def test_cli_without_data_needs_a_space(monkeypatch, tmp_path, capsys, synthetic_space):
     from core.cli import CliError
+    from core.cli import report as report_cli
 
     monkeypatch.setenv("MATERIAL_APPEARANCE_DATA", str(tmp_path / "nowhere"))
     parser = argparse.ArgumentParser()
-    report.add_cli(parser.add_subparsers())
+    report_cli.add_cli(parser.add_subparsers())
     args = parser.parse_args(["report", "--out", str(tmp_path / "r")])
     with pytest.raises(CliError, match="--space"):
         args.func(args)

@@ -9,6 +9,7 @@ quadrature as the reference), so these tests check the pipeline's logic, not Ble
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -289,6 +290,34 @@ def test_cli_reports_a_bad_hdri_without_a_traceback(tmp_path, capsys):
 
     assert cli.main(["validate", "--hdri", str(tmp_path / "missing.exr"), "--out", str(tmp_path)]) == 1
     assert "error: no HDRI" in capsys.readouterr().err
+
+
+def test_cycles_renderer_runs_the_runner_it_is_given(tmp_path):
+    """The core names no Blender-side script: CyclesRenderer runs the command it is given, jobs file appended."""
+    fake = tmp_path / "fake_runner.py"
+    fake.write_text(
+        "import json, sys\n"
+        "jobs = json.load(open(sys.argv[1]))\n"
+        f"print({v.PROGRESS_MARKER!r} + '[1/1] rendered')\n"
+        f"print({v.RESULT_MARKER!r} + json.dumps({{'jobs': len(jobs['jobs']), 'argv': sys.argv[1:]}}))\n")
+    progress = []
+    renderer = v.CyclesRenderer(1, runner=(sys.executable, fake), log=progress.append)
+    result = renderer({"jobs": [{"id": "a"}]}, tmp_path / "jobs.json")
+    assert result["jobs"] == 1 and result["argv"] == [str(tmp_path / "jobs.json")]
+    assert progress == ["[1/1] rendered"]
+    broken = tmp_path / "broken_runner.py"
+    broken.write_text("import sys\nsys.exit(3)\n")
+    with pytest.raises(v.RenderError, match=r"broken_runner\.py failed \(exit code 3\): no result line"):
+        v.CyclesRenderer(1, runner=(sys.executable, broken))({"jobs": []}, tmp_path / "jobs2.json")
+    with pytest.raises(TypeError, match="runner"):
+        v.CyclesRenderer(1)  # required: the core does not find one itself
+
+
+def test_the_command_line_gives_validate_the_blender_side():
+    from core.cli.validate import blender_runner
+
+    python, script = blender_runner()
+    assert python == sys.executable and Path(script).is_file() and Path(script).name == "validate_blender.py"
 
 
 def test_find_hdri(tmp_path):

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 import blender_helpers
+from core.cli.validate import blender_runner
 from core.render import validate as v
 from core.bake.lobes import Bake
 
@@ -43,7 +44,7 @@ def cases(merl_basis):
 def report(bpy_available, cases, tmp_path_factory):
     out = tmp_path_factory.mktemp("validate_cycles")
     report = v.validate(cases, v.DEFAULT_HDRIS, out, resolution=RESOLUTION,
-                        renderer=v.CyclesRenderer(SAMPLES, timeout=1200), noise_materials=2)
+                        renderer=v.CyclesRenderer(SAMPLES, timeout=1200, runner=blender_runner()), noise_materials=2)
     print(v.format_summary(report))
     print("timings (s):", report["timings"])
     if os.environ.get("PM_CONTACT_SHEET"):
@@ -60,7 +61,7 @@ def regressed(bpy_available, cases, tmp_path_factory):
         broken.append(v.MaterialCase(case.name, case.brdf, flipped, case.principled))
     out = tmp_path_factory.mktemp("validate_cycles_regressed")
     return v.validate(broken, v.DEFAULT_HDRIS, out, resolution=RESOLUTION,
-                      renderer=v.CyclesRenderer(SAMPLES, timeout=1200), noise_materials=0)
+                      renderer=v.CyclesRenderer(SAMPLES, timeout=1200, runner=blender_runner()), noise_materials=0)
 
 
 def _table(report):

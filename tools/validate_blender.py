@@ -4,7 +4,8 @@
 
     python tools/validate_blender.py JOBS.json
 
-Run with the Python that has the bpy wheel (``core/render/validate.py`` uses ``sys.executable``). Loads this
+Run with the Python that has the bpy wheel: the command line (``core/cli/validate.py``) gives
+:class:`core.render.validate.CyclesRenderer` this script and ``sys.executable`` as its runner. Loads this
 repository as the package ``perceptual_materials`` (as Blender loads the extension, so ``addon/`` imports
 the core relatively), renders every job with :func:`addon.validate_scene.render_jobs`, prints one
 progress line per render (prefixed ``@@VALIDATE_PROGRESS@@``) and finally one JSON result line (prefixed

@@ -81,6 +81,7 @@ __all__ = [
     "fit",
     "fit_principled",
     "ggx_lobes",
+    "lut_rgba",
     "nnls_gram",
     "principled_brdf",
     "restrict_space",
@@ -472,6 +473,19 @@ class Bake:
         return np.einsum("nk,nkc->nc", basis, self.weights_at(cos_o))
 
 
+def lut_rgba(bake: Bake) -> np.ndarray:
+    """Texture pixels (m, 1 + n, 4) float32 of a bake, RGBA with alpha 1, bottom row first (:mod:`.lut`'s layout).
+
+    This is the layout of Blender's ``Image.pixels`` (rows bottom-up, RGBA): pass ``.ravel()`` to
+    ``image.pixels.foreach_set``. Row b is bin b of cos(theta_o); column 0 the diffuse colour, column j
+    the j-th GGX lobe's colour.
+    """
+    m, k = bake.weights.shape[:2]
+    out = np.ones((m, k, 4), dtype=np.float32)
+    out[..., :3] = bake.weights
+    return out
+
+
 def _as_cell_values(values: np.ndarray, basis: BakeBasis) -> np.ndarray:
     v = np.asarray(values)
     if v.shape == (basis.n_cells, 3):
@@ -617,7 +631,7 @@ class CoefficientBaker:
     Holds a :class:`BakeBasis` on the space's cells (``basis_kwargs`` are passed to it) and the space
     restricted to the basis' subsampled cells, so a call reconstructs the BRDF at S cells instead of
     the space's million and fits it. ``baker(coefficients)`` returns the bake; ``baker.lut(coefficients)``
-    the texture pixels (see :func:`.lut.lut_rgba`).
+    the texture pixels (see :func:`lut_rgba`).
     """
 
     def __init__(self, space, basis: BakeBasis | None = None, **basis_kwargs):
@@ -630,8 +644,6 @@ class CoefficientBaker:
 
     def lut(self, coefficients: np.ndarray) -> np.ndarray:
         """Lookup-texture pixels (m, 1 + n, 4) float32 of the BRDF with PC coefficients (K, 3)."""
-        from .lut import lut_rgba
-
         return lut_rgba(self(coefficients))
 
 

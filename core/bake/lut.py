@@ -32,7 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from ..artifact import ArtifactError, atomic_path, one_line, parse_json, require_regular_file
-from .lobes import Bake
+# The pixel layout lives beside the bake (the live path, CoefficientBaker.lut, needs it and no file);
+# it is this module's API too, so the add-on and the tests import it from here.
+from .lobes import Bake, lut_rgba
 
 KIND = "brdf-lut"
 FORMAT_VERSION = 1
@@ -52,19 +54,6 @@ MAX_LUT_FILE_BYTES = 256 << 20
 
 class LutError(ArtifactError):
     """A file is not a valid lookup texture (wrong kind or version, bad shape, NaN, negative weights)."""
-
-
-def lut_rgba(bake: Bake) -> np.ndarray:
-    """Texture pixels (m, 1 + n, 4) float32 of a bake, RGBA with alpha 1, bottom row first.
-
-    This is the layout of Blender's ``Image.pixels`` (rows bottom-up, RGBA): pass ``.ravel()`` to
-    ``image.pixels.foreach_set``. Row b is bin b of cos(theta_o); column 0 the diffuse colour, column j
-    the j-th GGX lobe's colour.
-    """
-    m, k = bake.weights.shape[:2]
-    out = np.ones((m, k, 4), dtype=np.float32)
-    out[..., :3] = bake.weights
-    return out
 
 
 def _json_floats(values) -> str:

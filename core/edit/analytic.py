@@ -35,8 +35,6 @@ Never imports bpy.
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from dataclasses import dataclass, field
 from itertools import product
@@ -707,7 +705,7 @@ def build_from_space(space, n_cells: int = N_FIT_CELLS, log=None) -> AnalyticFun
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Command line
+# Text output
 
 
 def format_table(result: AnalyticFunctionals) -> str:
@@ -728,54 +726,3 @@ def format_table(result: AnalyticFunctionals) -> str:
         box = ", ".join(f"{n} {lo:.2f}..{hi:.2f}" for n, lo, hi in zip(s.model.feature_names, s.box_lo, s.box_hi))
         lines.append(f"{m}: median fit RMS {np.median(s.fit_rms):.3f} (log units); feature box {box}")
     return "\n".join(lines)
-
-
-def cmd_analytic_functionals(args) -> int:
-    """``analytic-functionals``: fit, train, print the CV table, save the artefact; exit code."""
-    from ..cli import CliError, _data_dir, _load_space, in_range, not_an_input, not_inside, writable_output
-
-    log = (lambda message: print(message, file=sys.stderr, flush=True))
-    in_range(args.cells, "--cells", 1, integer=True)
-    if args.out:
-        writable_output(args.out, "--out")
-        not_an_input(args.out, (args.basis, args.library_space), "--out")
-    if args.library_space:
-        space = _load_space(args.library_space)
-        if not hasattr(space, "library_coefficients"):
-            raise CliError(f"{args.library_space} is a PC basis; --library-space needs a control space")
-        result = build_from_space(space, n_cells=args.cells, log=log)
-    else:
-        datasets = ("serrano2016",) if args.basis else ("merl_nbrdf", "serrano2016")
-        root = _data_dir(args, datasets)
-        if args.out:
-            not_inside(args.out, [root / name for name in datasets], "--out")
-        basis = None
-        if args.basis:
-            loaded = _load_space(args.basis)
-            basis = getattr(loaded, "basis", loaded)
-        result = build_from_upstream(root, basis, log=log, n_cells=args.cells)
-    print(f"5-fold CV MSE per attribute ({result.provenance['scores']} scores; squared score units)")
-    print(format_table(result))
-    if args.out:
-        result.save(args.out)
-        print(f"wrote {args.out}", file=sys.stderr)
-    return 0
-
-
-def add_cli(subparsers) -> argparse.ArgumentParser:
-    """Add ``analytic-functionals`` to an argparse sub-parsers object; ``args.func`` returns the exit code."""
-    from ..cli import _add_data_options
-
-    p = subparsers.add_parser(
-        "analytic-functionals",
-        help="functionals over Beckmann and Principled BSDF parameters (Sec. 7); CV table against the PC space")
-    p.add_argument("--out", type=Path, help="write the parameter-space functionals (.npz)")
-    p.add_argument("--basis", type=Path, help="reuse the PC basis of this basis or control space (.npz) "
-                                              "instead of rebuilding it from merl_nbrdf (about a minute)")
-    p.add_argument("--library-space", type=Path, metavar="SPACE",
-                   help="no rating data: train on this control space's library and its functionals' scores")
-    p.add_argument("--cells", type=int, default=N_FIT_CELLS,
-                   help=f"number of basis cells the fits use (default {N_FIT_CELLS})")
-    _add_data_options(p)
-    p.set_defaults(func=cmd_analytic_functionals)
-    return p

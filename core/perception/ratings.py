@@ -36,13 +36,11 @@ Blender-independent: numpy only; never imports bpy.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
 import math
 import os
-import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,13 +69,11 @@ __all__ = [
     "MosReport",
     "RatingsError",
     "RatingsTable",
-    "add_cli",
     "attribute_correlation",
     "compute_mos",
     "is_merl",
     "mos_from_surveys",
     "read_ratings_csv",
-    "run_mos",
     "write_ratings_csv",
 ]
 
@@ -808,59 +804,3 @@ def mos_from_surveys(survey_dir: str | os.PathLike, attributes: Sequence[str] | 
     Same arguments and rules as :func:`compute_mos`; the report's counts are in ``provenance["counts"]``.
     """
     return compute_mos(survey_dir, attributes, names)[0]
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Command line
-
-
-def run_mos(args: argparse.Namespace) -> int:
-    """Body of ``mos``: compute MOS from a survey folder and write the wide CSV; return an exit code.
-
-    Prints the counts report to stderr. 0 on success, 1 on any problem (printed as one ``error:`` line).
-    """
-    from ..outputs import not_an_input, not_inside, writable_output
-    from ..errors import CoreError
-
-    try:
-        writable_output(args.out, "--out")
-        not_an_input(args.out, (args.names,), "--out")
-        survey_dir = args.survey_dir
-        if survey_dir is None:
-            from ..upstream.store import resolve_data_dir  # only needed when no folder is named
-            survey_dir = resolve_data_dir(("serrano2016",)) / "serrano2016" / "surveys"
-        # Never write over the rating data the command reads: the surveys or the names.txt beside them.
-        not_inside(args.out, [survey_dir], "--out")
-        not_an_input(args.out, (Path(survey_dir) / "names.txt", Path(survey_dir).parent / "names.txt"), "--out")
-        table, report = compute_mos(survey_dir, names=args.names)
-        write_ratings_csv(args.out, table, layout="long" if args.long else "wide")
-    except (CoreError, OSError, ValueError) as exc:  # DataNotFoundError is an OSError
-        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 1
-    print(report.summary(), file=sys.stderr)
-    print(f"wrote {table.shape[0]} x {table.shape[1]} scores to {args.out}", file=sys.stderr)
-    return 0
-
-
-def add_cli(subparsers) -> argparse.ArgumentParser:
-    """Add the ``mos`` sub-command to an ``argparse`` sub-parsers object; return its parser.
-
-    ``args.func`` is :func:`run_mos`, so a main can do ``return args.func(args)``.
-    """
-    parser = subparsers.add_parser(
-        "mos",
-        help="mean opinion scores from the raw Serrano et al. 2016 surveys",
-        description="Compute the mean opinion scores (in [0, 1]) of every stimulus on the 14 perceptual "
-        "attributes from the raw survey files, by the authors' filtering rules, and write them as a ratings CSV: "
-        "one row per stimulus, columns 'stimulus' then the attributes in the paper's order.",
-    )
-    parser.add_argument("survey_dir", nargs="?", default=None, metavar="SURVEY_DIR",
-                        help="the surveys folder (or the serrano2016 folder holding it); default: the "
-                             "serrano2016 dataset from the data root")
-    parser.add_argument("--out", required=True, metavar="CSV", help="ratings CSV to write (atomically)")
-    parser.add_argument("--names", default=None, metavar="FILE",
-                        help="stimulus list (default: names.txt beside the surveys folder)")
-    parser.add_argument("--long", action="store_true",
-                        help="write the long layout (stimulus,attribute,score) instead of the wide one")
-    parser.set_defaults(func=run_mos)
-    return parser

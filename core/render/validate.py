@@ -11,8 +11,9 @@ Each Cycles image is compared with the reference by per-pixel CIEDE2000 (:func:`
 one exposure from the reference) over the sphere's mask eroded by 1 px (silhouette pixels are partly
 covered in Cycles). A material's score is the mean over those pixels; the summary gives the median and
 90th percentile of the scores of the bake and the baseline and their ratio (baseline / bake), and
-checks them against :data:`THRESHOLDS`. Cycles is driven in a subprocess (``tools/validate_blender.py``,
-run with ``sys.executable``, i.e. the environment's bpy wheel): this module never imports bpy.
+checks them against :data:`THRESHOLDS`. Cycles is driven in a subprocess, by the runner
+:class:`CyclesRenderer` is given (``python -m core validate`` gives it the bpy wheel's Python and
+``tools/validate_blender.py``): this module never imports bpy and names no script of its own.
 
 The reference quadrature
 ------------------------
@@ -57,17 +58,15 @@ as in :mod:`.render`; BRDFs are ``f(wi, wo) -> (N, 3)`` in 1/sr in the local sha
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -92,8 +91,6 @@ __all__ = [
     "CyclesRenderer",
     "MaterialCase",
     "NumpyRenderer",
-    "add_cli",
-    "cmd_validate",
     "compare",
     "find_hdri",
     "format_summary",
@@ -700,9 +697,8 @@ class _CyclesRun:
                          ("BLENDER_USER_DATAFILES", "datafiles"), ("XDG_CACHE_HOME", "cache")):
             env[var] = str(Path(self.root.name) / sub)
             Path(env[var]).mkdir(parents=True, exist_ok=True)
-        script = Path(__file__).resolve().parents[2] / "tools" / "validate_blender.py"
         self.proc = subprocess.Popen(
-            [sys.executable, str(script), str(self.jobs_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            [*renderer.runner, str(self.jobs_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, env=env, cwd=self.root.name,
         )
         self.fired = threading.Event()
@@ -758,29 +754,37 @@ class _CyclesRun:
         result = self.result_data
         if not isinstance(result, dict) or result.get("error"):
             detail = str((result or {}).get("error") or "no result line").strip().splitlines() or ["?"]
-            raise RenderError(f"tools/validate_blender.py failed (exit code {self.proc.returncode}): {detail[-1]}; "
+            script = Path(self.renderer.runner[-1]).name  # the Blender side's script, by the last argument
+            raise RenderError(f"{script} failed (exit code {self.proc.returncode}): {detail[-1]}; "
                               f"Blender's output is in {self.log_path}")
         return dict(result, cpu_seconds=self.cpu_seconds)
 
 
 class CyclesRenderer:
-    """Renders jobs with Cycles by running ``tools/validate_blender.py`` in a subprocess.
+    """Renders jobs with Cycles by running the Blender-side ``runner`` in a subprocess.
 
-    ``samples`` per pixel (no adaptive sampling, no denoising), ``threads`` (0: all cores), ``timeout``
-    in seconds for the whole subprocess. :meth:`start` writes the job list (see :func:`validate`) to
-    ``jobs_path`` and runs ``sys.executable tools/validate_blender.py JOBS.json`` in the background (it
-    writes one 32-bit float EXR per job); calling the renderer waits for the result. Blender's user
-    folders are redirected to a temporary folder, so no user preference or add-on changes what is
-    rendered.
+    ``runner``: the command that renders a job list, as a sequence of arguments to which the jobs file's
+    path is appended: a Python that has the bpy wheel and the script it runs (``python -m core validate``
+    gives ``(sys.executable, "<repository>/tools/validate_blender.py")``). The runner prints progress and
+    result lines prefixed :data:`PROGRESS_MARKER` and :data:`RESULT_MARKER`. ``samples`` per pixel (no
+    adaptive sampling, no denoising), ``threads`` (0: all cores), ``timeout`` in seconds for the whole
+    subprocess. :meth:`start` writes the job list (see :func:`validate`) to ``jobs_path`` and runs
+    ``runner JOBS.json`` in the background (it writes one 32-bit float EXR per job); calling the renderer
+    waits for the result. Blender's user folders are redirected to a temporary folder, so no user
+    preference or add-on changes what is rendered.
     """
 
     name = "cycles"
 
-    def __init__(self, samples: int = DEFAULT_SAMPLES, threads: int = 0, timeout: float = 6 * 3600, log=None):
+    def __init__(self, samples: int = DEFAULT_SAMPLES, threads: int = 0, timeout: float = 6 * 3600, log=None, *,
+                 runner: Sequence[str | os.PathLike]):
         self.samples = int(samples)
         self.threads = int(threads)
         self.timeout = float(timeout)
         self.log = log
+        self.runner = tuple(os.fspath(part) for part in runner)
+        if not self.runner:
+            raise UsageError("CyclesRenderer needs a runner: the bpy Python and the script that renders a job list")
 
     def start(self, manifest: dict, jobs_path: Path, log=None) -> _CyclesRun:
         """Write the jobs file and start rendering; returns a handle whose ``result()`` waits.
@@ -798,7 +802,7 @@ class CyclesRenderer:
 
 #: How the contact sheets name the renderers.
 RENDERER_LABELS = {"cycles": "Cycles", "numpy": "numpy stand-in"}
-#: Line prefixes of the Blender side's output (see tools/validate_blender.py).
+#: Line prefixes of the Blender side's output (the runner's; see :class:`CyclesRenderer`).
 RESULT_MARKER = "@@VALIDATE_RESULT@@ "
 PROGRESS_MARKER = "@@VALIDATE_PROGRESS@@ "
 
@@ -854,7 +858,7 @@ def validate(
     out_dir: str | os.PathLike,
     *,
     resolution: int = DEFAULT_RESOLUTION,
-    renderer=None,
+    renderer,
     noise_materials: int = 2,
     sheet_rows: int = 12,
     thresholds: dict | None = None,
@@ -868,8 +872,8 @@ def validate(
     ``hdris``: names or paths (:func:`find_hdri`). In ``out_dir``: ``luts/<material>.exr`` (the bakes'
     lookup textures, :func:`.lut.write_lut`), ``params/<material>.json`` (the baseline's parameters),
     ``reference/<hdri>/<material>.exr`` (numpy), ``renders/<hdri>/<material>.<bake|principled>.s<seed>.exr``
-    (``renderer``: default :class:`CyclesRenderer`), ``jobs.json`` (every job), ``render_jobs.json`` (the
-    jobs rendered by this run), ``contact_sheet_<hdri>.png`` and
+    (by ``renderer``: a :class:`CyclesRenderer` given its runner, or :class:`NumpyRenderer`), ``jobs.json``
+    (every job), ``render_jobs.json`` (the jobs rendered by this run), ``contact_sheet_<hdri>.png`` and
     ``report.json`` (versioned: ``kind`` :data:`KIND`, ``format_version`` :data:`FORMAT_VERSION`). The
     camera is :class:`.render.Camera` at ``resolution`` x ``resolution`` for all three images.
 
@@ -892,7 +896,6 @@ def validate(
     from ..bake.lut import LutError, read_lut, write_lut
 
     log = _locked(log or (lambda message: None))
-    renderer = renderer if renderer is not None else CyclesRenderer(log=log)
     check_settings(resolution=resolution, noise_materials=noise_materials,
                    samples=getattr(renderer, "samples", None), threads=getattr(renderer, "threads", None),
                    reference_workers=reference_workers)
@@ -1371,95 +1374,7 @@ def write_contact_sheet(rows, path, hdri_name: str, max_rows: int = 12, vmax: fl
 
 
 # --------------------------------------------------------------------------------------------------
-# Command line
-
-
-_DESCRIPTION = """\
-Validate the bake with Cycles: for each material, render the baked node group and the best single
-Principled BSDF under each HDRI with Cycles (headless, through the bpy wheel in a subprocess), compare
-each with a numpy render of the tabulated BRDF itself (CIEDE2000 over the sphere), and write a contact
-sheet per HDRI and report.json to --out. The materials are the 5-component reconstructions of the 100
-neural MERL materials (as the survey showed them). Exit code 0 when the thresholds hold, 2 otherwise.
-"""
-
-
-def add_cli(subparsers) -> argparse.ArgumentParser:
-    """Add the ``validate`` sub-command to an ``argparse`` sub-parsers object; return its parser.
-
-    Its ``func`` default is :func:`cmd_validate`, which returns the exit code.
-    """
-    p = subparsers.add_parser("validate", help="headless Cycles validation of the bake against the tabulated BRDFs",
-                              description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--materials", default="all",
-                   help="'all' (default), N (N materials spread over the sorted list) or name,name,...")
-    p.add_argument("--hdri", nargs="+", default=list(DEFAULT_HDRIS), metavar="NAME",
-                   help=f"bundled HDRI names or EXR paths (default: {' '.join(DEFAULT_HDRIS)})")
-    p.add_argument("--resolution", type=int, default=DEFAULT_RESOLUTION, help="image width = height in pixels")
-    p.add_argument("--samples", type=int, default=DEFAULT_SAMPLES, help="Cycles samples per pixel")
-    p.add_argument("--threads", type=int, default=0, help="Cycles CPU threads (0: all)")
-    p.add_argument("--noise-materials", type=int, default=2,
-                   help="materials rendered with a second seed to measure Cycles' noise (default 2)")
-    p.add_argument("--basis", type=Path, help="a saved 5-component basis (.npz from build-basis) instead of "
-                   "building it from the upstream data (~1 min, 5 GB)")
-    p.add_argument("--renderer", choices=("cycles", "numpy"), default="cycles",
-                   help="'numpy': a noise-free stand-in for Cycles (checks the pipeline, not Blender)")
-    p.add_argument("--reference-workers", type=int, default=0,
-                   help="processes for the numpy references, beside Cycles (0: one per CPU core)")
-    p.add_argument("--reuse-renders", action="store_true",
-                   help="keep an earlier run's renders in --out whose jobs are unchanged (re-run the comparisons)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--download", action="store_true", help="allow downloading the upstream data if missing")
-    p.set_defaults(func=cmd_validate)
-    return p
-
-
-def cmd_validate(args) -> int:
-    """Run ``python -m core validate``; exit code 0 when the thresholds hold, 2 when not, 1 on errors."""
-    from ..upstream import store as data
-    from ..space.pca import PCSpace
-
-    def log(message):
-        print(message, file=sys.stderr, flush=True)
-
-    start = time.perf_counter()
-    # Everything that can be checked is checked before the basis build (~1 min) and the renders.
-    check_settings(resolution=args.resolution, noise_materials=args.noise_materials, samples=args.samples,
-                   threads=args.threads, reference_workers=args.reference_workers)
-    out = Path(args.out).resolve()
-    if args.reuse_renders and (out / "jobs.json").is_file():
-        read_jobs(out / "jobs.json")
-    try:
-        for h in args.hdri:
-            find_hdri(h)
-        space = PCSpace.load(args.basis) if args.basis is not None else None
-        if space is not None:  # unknown material names fail now, not after the output folder is made
-            names = select_materials(space.training_names_, args.materials)
-        elif not str(args.materials).strip().lower() == "all" and str(args.materials).strip().isdigit():
-            select_materials(["?"], args.materials)  # N < 1
-    except (ValueError, OSError) as exc:
-        raise CoreError(str(exc)) from None
-    check_output_folder(out)
-    if space is None:
-        from ..space.basis import build_from_nbrdf
-
-        root = data.resolve_data_dir(("merl_nbrdf",), allow_download=args.download)
-        log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~1 min)")
-        space = build_from_nbrdf(root / "merl_nbrdf")
-        try:
-            names = select_materials(space.training_names_, args.materials)
-        except ValueError as exc:
-            raise CoreError(str(exc)) from None
-    cases = merl_cases(space, names, log=log)
-    renderer = (CyclesRenderer(args.samples, args.threads, log=log) if args.renderer == "cycles"
-                else NumpyRenderer(cases))
-    report = validate(cases, args.hdri, out, resolution=args.resolution, renderer=renderer,
-                      noise_materials=args.noise_materials, log=log, reuse_renders=args.reuse_renders,
-                      reference_workers=args.reference_workers,
-                      extra={"basis": str(args.basis) if args.basis else "built from merl_nbrdf",
-                             "command": " ".join(sys.argv)})
-    print(format_summary(report))
-    print(f"wall time {time.perf_counter() - start:.0f} s; report {Path(args.out) / 'report.json'}")
-    return 0 if report["passed"] else 2
+# Text output
 
 
 def format_summary(report: dict) -> str:

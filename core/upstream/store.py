@@ -16,7 +16,6 @@ Stdlib only; never imports bpy.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -46,13 +45,12 @@ __all__ = [
     "DownloadCancelled",
     "DownloadError",
     "TerminalProgress",
-    "add_cli",
     "default_cache_dir",
     "fetch",
     "load_manifest",
+    "mark_verified",
     "missing_files",
     "resolve_data_dir",
-    "run_fetch_data",
     "verify",
 ]
 
@@ -387,6 +385,15 @@ def verify(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> list
     return problems
 
 
+def mark_verified(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> None:
+    """Stamp ``data_root/<dataset>/`` as verified, after :func:`verify` found no problem there.
+
+    Records each listed file's size and modification time, so each later use checks it with one stat
+    instead of hashing it. Raises ``OSError`` when the folder cannot be written (it is still verified).
+    """
+    _write_stamp(Path(data_root) / dataset, _dataset(_manifest(manifest), dataset))
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Downloading
 
@@ -650,7 +657,7 @@ def _swap_in(stage: Path, final: Path, aside: Path, dataset: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Command line
+# Progress on a terminal (the command line's download bar)
 
 
 class TerminalProgress:
@@ -688,78 +695,3 @@ class TerminalProgress:
             self.stream.write("\n")
             self.stream.flush()
             self._drawn = 0
-
-
-def run_fetch_data(args: argparse.Namespace) -> int:
-    """Body of ``fetch-data``: download (or with ``--verify`` only check) datasets; return an exit code.
-
-    0 when every dataset is present and verified, 1 on any problem, 130 when interrupted. Errors are printed
-    to stderr as one message each, without a traceback.
-    """
-    names = DATASETS if args.dataset == "all" else (args.dataset,)
-    dest = Path(args.dest).expanduser() if args.dest else default_cache_dir()
-    if not args.verify:
-        from ..outputs import writable_output  # before any download: the folder must be able to take it
-
-        try:
-            writable_output(dest, "--dest", folder=True)
-        except CoreError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
-    env = os.environ.get(ENV_VAR, "")
-    if env and Path(env).expanduser().resolve() != dest.resolve() and not args.verify:
-        print(f"note: {ENV_VAR}={env} is set, so the project reads data from there, not from {dest}",
-              file=sys.stderr)
-    status = 0
-    for name in names:
-        try:
-            problems = verify(dest, name)
-            if not problems:
-                try:
-                    _write_stamp(dest / name, load_manifest()["datasets"][name])
-                except OSError:
-                    pass  # e.g. a read-only folder: still verified, only not stamped
-                print(f"{name}: present and verified in {dest / name}", file=sys.stderr)
-                continue
-            if args.verify:
-                print(f"{name}: {len(problems)} problem(s) in {dest / name}:", file=sys.stderr)
-                for p in problems[:20]:
-                    print(f"  {p}", file=sys.stderr)
-                if len(problems) > 20:
-                    print(f"  ... and {len(problems) - 20} more", file=sys.stderr)
-                status = 1
-                continue
-            print(f"{name}: downloading from {load_manifest()['datasets'][name]['url']}", file=sys.stderr)
-            bar = TerminalProgress()
-            try:
-                folder = fetch(name, dest, progress=bar)
-            finally:
-                bar.close()
-            print(f"{name}: downloaded and verified into {folder}", file=sys.stderr)
-        except KeyboardInterrupt:
-            print(f"{name}: interrupted; nothing was written", file=sys.stderr)
-            return 130
-        except (DownloadError, DownloadCancelled, ArtifactError, OSError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            status = 1
-    return status
-
-
-def add_cli(subparsers) -> argparse.ArgumentParser:
-    """Add the ``fetch-data`` sub-command to an ``argparse`` sub-parsers object; return its parser.
-
-    The parser's ``func`` default is :func:`run_fetch_data`, so a main can do ``return args.func(args)``.
-    Running the command is the user's consent to use the network.
-    """
-    parser = subparsers.add_parser(
-        "fetch-data",
-        help="download (and verify) the public upstream data",
-        description="Download the public upstream datasets into a local folder, verifying every SHA-256 "
-        f"against the project's manifest. The project finds them there (or wherever {ENV_VAR} points).",
-    )
-    parser.add_argument("--dataset", choices=(*DATASETS, "all"), default="all", help="which dataset (default all)")
-    parser.add_argument("--dest", metavar="DIR", default=None,
-                        help=f"data root to fill (default the per-user cache, {default_cache_dir()})")
-    parser.add_argument("--verify", action="store_true", help="only check the files already there; no network")
-    parser.set_defaults(func=run_fetch_data)
-    return parser

@@ -1,0 +1,81 @@
+"""What every sub-command shares: the usage error, number checks, the data root, the input files.
+
+The path checks live in :mod:`core.outputs` (stdlib only, so ``fetch-data`` can run them before numpy is
+imported) and the file sources in :mod:`core.space.sources` (shared with the add-on); both are imported
+here under the names the sub-commands use.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from ..errors import UsageError as CliError  # the name the sub-commands raise
+from ..outputs import not_an_input, not_inside, writable_output
+from ..space.sources import load_space, project_file
+from ..upstream import store
+
+__all__ = [
+    "CliError",
+    "add_data_options",
+    "basis_of",
+    "data_dir",
+    "in_range",
+    "load_space",
+    "not_an_input",
+    "not_inside",
+    "one_line",
+    "project_file",
+    "stderr_progress",
+    "writable_output",
+]
+
+
+def in_range(value, option: str, low=None, high=None, *, integer: bool = False):
+    """``value`` if it is a finite number within ``[low, high]`` (either bound may be None); else CliError."""
+    if value is None:
+        return None
+    ok = math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
+    if not ok:
+        fmt = "{:d}" if integer else "{:g}"
+        lo, hi = (None if v is None else fmt.format(v) for v in (low, high))
+        bounds = (f"between {lo} and {hi}" if lo is not None and hi is not None
+                  else f"at least {lo}" if lo is not None else f"at most {hi}")
+        kind = "an integer" if integer else "a number"
+        raise CliError(f"{option} {value!r}: must be {kind} {bounds}")
+    return value
+
+
+def one_line(message) -> str:
+    """``message`` with every run of whitespace (newlines included) made one space."""
+    return " ".join(str(message).split())
+
+
+def data_dir(args, datasets) -> Path:
+    """The data root holding ``datasets``, downloading them first when ``args.download`` allows; else CliError."""
+    try:
+        return store.resolve_data_dir(
+            datasets, allow_download=args.download, progress=store.TerminalProgress() if args.download else None
+        )
+    except store.DataNotFoundError as exc:
+        raise CliError(one_line(exc)) from exc
+
+
+def add_data_options(parser) -> None:
+    """The ``--download`` option of the commands that read the upstream data."""
+    parser.add_argument(
+        "--download",
+        action="store_true",
+        help="allow downloading the public upstream data into the user cache if it is missing",
+    )
+
+
+def stderr_progress(done, total, label) -> None:
+    """A ``progress(done, total, label)`` callback drawing one ``\\r``-updated line on stderr."""
+    print(f"\r  [{done:3d}/{total}] {label:<32}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+
+def basis_of(space):
+    """The PC basis of a control space, or ``space`` itself when it is a basis."""
+    return getattr(space, "basis", space)
