@@ -13,11 +13,11 @@ import os
 import tempfile
 from pathlib import Path
 
-from .errors import UsageError as CliError
+from .errors import UsageError
 
 
 def writable_output(path, option: str, *, folder: bool = False) -> Path:
-    """``path`` as a Path if the command can write it there; else :class:`CliError` naming ``option``.
+    """``path`` as a Path if the command can write it there; else :class:`~core.errors.UsageError` naming ``option``.
 
     Runs before any long work, so a build never fails at its end on a path it could have refused at
     its start. ``folder`` says the output is a folder of files (``report``, ``demo``), not one file.
@@ -30,21 +30,21 @@ def writable_output(path, option: str, *, folder: bool = False) -> Path:
     what = "folder" if folder else "file"
     if path.exists() or path.is_symlink():
         if folder and not path.is_dir():
-            raise CliError(f"{option} {path}: exists and is not a directory; name a folder to write into")
+            raise UsageError(f"{option} {path}: exists and is not a directory; name a folder to write into")
         if not folder and path.is_dir():
-            raise CliError(f"{option} {path}: is a folder; name the {what} to write, e.g. {path / 'out'}")
+            raise UsageError(f"{option} {path}: is a folder; name the {what} to write, e.g. {path / 'out'}")
         if not folder and not path.is_file():
-            raise CliError(f"{option} {path}: exists and is not a regular file (a FIFO or device?); "
+            raise UsageError(f"{option} {path}: exists and is not a regular file (a FIFO or device?); "
                            f"name a plain {what}")
     existing = path if folder and path.is_dir() else path.parent
     while not existing.exists():
         if existing.is_symlink():
-            raise CliError(f"{option} {path}: {existing} is a broken link; name another {what}")
+            raise UsageError(f"{option} {path}: {existing} is a broken link; name another {what}")
         existing = existing.parent
     if not existing.is_dir():
-        raise CliError(f"{option} {path}: {existing} is a file, not a folder; name another {what}")
+        raise UsageError(f"{option} {path}: {existing} is a file, not a folder; name another {what}")
     if not _can_write_in(existing):
-        raise CliError(f"{option} {path}: cannot write in {existing} (permission denied or read-only); "
+        raise UsageError(f"{option} {path}: cannot write in {existing} (permission denied or read-only); "
                        f"name another {what}")
     return path
 
@@ -83,7 +83,7 @@ def not_an_input(output, inputs, option: str) -> None:
             continue
         item = Path(item).expanduser()
         if _same_file(output, item):
-            raise CliError(f"{option} {output}: is also an input of this command ({item}); "
+            raise UsageError(f"{option} {output}: is also an input of this command ({item}); "
                            "writing it would destroy the input, name another output")
 
 
@@ -93,5 +93,5 @@ def not_inside(output, folders, option: str) -> None:
     for folder in folders:
         folder = Path(os.path.realpath(folder))
         if out == folder or folder in out.parents:
-            raise CliError(f"{option} {output}: lies inside the upstream data folder {folder}, which this "
+            raise UsageError(f"{option} {output}: lies inside the upstream data folder {folder}, which this "
                            "command reads; write elsewhere")

@@ -4,11 +4,13 @@ Checked:
 
 - no import cycle among the project's modules (core/, addon/, tools/, benchmarks/, the root
   ``__init__.py``), counting imports inside functions (a lazy import that only hides a cycle is
-  still one) and leaving out only ``if TYPE_CHECKING:`` blocks; the add-on is checked on its own;
+  still one) and leaving out only ``if TYPE_CHECKING:`` blocks; the add-on is checked on its own.
+  Import statements only: a module loaded by name at run time (``importlib``) is not an edge;
 - the command line (``core/cli/``) is the top layer: no other module imports it, except
   ``core/__main__.py``, which runs it;
 - the core is Blender-independent: nothing in ``core/`` imports ``bpy``, the add-on or the tools, and
-  no core module outside the command line builds a path into ``tools/`` or ``addon/``;
+  no core code names a path into ``tools/`` or ``addon/``, but for one place (:data:`RUNNER_SITES`):
+  the command line, the top layer, names the Blender-side runner it gives validate's renderer;
 - inside the core, a module imports only from its own package or from lower ones, in the order of
   :data:`CORE_ORDER`.
 
@@ -241,14 +243,15 @@ def _cycle_report(graph: Graph, knots) -> str:
 
 def test_the_graph_sees_the_imports_it_must(graph):
     """The reader resolves what the checks rely on: relative, lazy, ``from . import`` and root-package imports."""
-    assert "core.cli" in graph.edges["core.__main__"]
+    assert "core.cli" in graph.edges["core.__main__"]  # from .cli import main
     assert "core.render.hdri" in graph.edges["core.render.validate"]  # from . import hdri
-    assert "core.space.basis" in graph.edges["core.render.validate"] or "core.bake.lobes" in graph.edges[
-        "core.render.validate"]
+    assert "core.bake.lobes" in graph.edges["core.render.validate"]  # from ..bake.lobes import ...
+    assert "core.bake.lut" in graph.edges["core.render.validate"]  # inside validate()
+    assert "core" in graph.edges["core.report.demo"]  # from .. import __version__
     assert "addon" in graph.edges[ROOT]  # from . import addon, inside register()
-    assert any(t.startswith("core.") for t in graph.edges["addon.live"])  # from ..core... import
+    assert any(_in("core")(t) for name in filter(_in("addon"), graph.edges) for t in graph.edges[name])  # ..core
     assert "tools.validate_blender" in graph.edges["benchmarks.bench_eevee"]  # a bare import via sys.path
-    assert "bpy" in graph.external["addon.live"] or "bpy" in graph.external["addon"]
+    assert "bpy" in graph.external["addon"] and "numpy" in graph.external["core.bake.lobes"]
 
 
 def test_no_import_cycle_outside_the_addon(graph):
@@ -308,15 +311,18 @@ def upward_paths(tree: ast.AST) -> list[tuple[int, str]]:
     return found
 
 
-#: The one place the core names the Blender side: the command line, the top layer, gives validate its runner.
-RUNNER_SITES = {"core.cli.validate"}
+#: The one place the core names the Blender side: the command line, the top layer, gives validate its
+#: runner (``tools/validate_blender.py``, run with the bpy wheel's Python); the renderer itself is given it.
+RUNNER_SITES = {("core.cli.validate", "tools")}
 
 
 def test_no_core_module_reaches_into_tools_or_addon_by_path(graph):
     wrong = [f"{graph.files[name].relative_to(REPO)}:{line}: {text!r}"
-             for name in filter(_in("core"), graph.trees) if name not in RUNNER_SITES
-             for line, text in upward_paths(graph.trees[name])]
+             for name in filter(_in("core"), graph.trees)
+             for line, text in upward_paths(graph.trees[name]) if (name, text) not in RUNNER_SITES]
     assert not wrong, "core code names a tools/ or addon/ path:\n" + "\n".join(wrong)
+    used = {(name, text) for name, text in RUNNER_SITES for _, t in upward_paths(graph.trees[name]) if t == text}
+    assert used == RUNNER_SITES, f"remove from RUNNER_SITES: {RUNNER_SITES - used}"
 
 
 def _layer(name: str) -> tuple[int, str] | None:
