@@ -26,7 +26,7 @@ import numpy as np
 from ..artifact import read_json_file, write_text_atomic
 from ..errors import CoreError
 from ..space.control import ControlSpace, coordinates
-from .state import EditOutcome, colour_adjusted, edit
+from .state import LAB_LIMIT, EditOutcome, EditState, colour_adjusted
 
 KIND = "perceptual-preset"
 FORMAT_VERSION = 1
@@ -114,10 +114,6 @@ def parse(data: dict, source: str = "preset", attributes=None) -> Preset:
                   data.get("space", "any"), description, result)
 
 
-#: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
-LAB_LIMIT = 1e4
-
-
 def _lab_rows(value, where: str, source) -> None:
     """``value`` must be 5 rows of 3 finite numbers within +-LAB_LIMIT (per-component L, a, b)."""
     ok = isinstance(value, list) and len(value) == 5 and all(
@@ -176,14 +172,25 @@ def save(path: str | Path, preset: Preset) -> None:
     write_text_atomic(path, preset.to_json() + "\n")
 
 
-def apply(space: ControlSpace, preset: Preset) -> tuple[Preset, EditOutcome]:
-    """Apply a preset's recipe to its source material in ``space``; returns the preset with its result."""
+def _check_kind(space: ControlSpace, preset: Preset) -> None:
     if preset.space != "any" and preset.space != space.score_kind:
         raise PresetError(f"preset {preset.name!r} is for a {preset.space} space; this one is {space.score_kind}")
-    lab = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
+
+
+def _recipe_state(space: ControlSpace, preset: Preset) -> EditState:
+    """A fresh edit of the preset's source with its holds and colour controls, nothing solved yet."""
     r = preset.recipe
-    outcome = edit(space, lab, r.targets or None, r.hold or None, r.hue_shift_deg, r.saturation,
-                   lightness=r.lightness)
+    state = EditState.from_library(space, preset.source, hold=r.hold)  # KeyError for a source it lacks
+    state.set_colour(r.hue_shift_deg, r.saturation, r.lightness)
+    return state
+
+
+def apply(space: ControlSpace, preset: Preset) -> tuple[Preset, EditOutcome]:
+    """Apply a preset's recipe to its source material in ``space``; returns the preset with its result."""
+    _check_kind(space, preset)
+    state = _recipe_state(space, preset)
+    state.set_attributes(preset.recipe.targets)
+    outcome = state.outcome()
     result = {
         "space_fingerprint": space.fingerprint(),
         "space_label": space.label,
@@ -195,6 +202,60 @@ def apply(space: ControlSpace, preset: Preset) -> tuple[Preset, EditOutcome]:
         "at_boundary": outcome.at_boundary,
     }
     return Preset(preset.name, preset.source, preset.recipe, preset.space, preset.description, result), outcome
+
+
+def state_of(space: ControlSpace, preset: Preset) -> EditState:
+    """The edit a preset gives in ``space``: its stored result when made in this space and consistent
+    (:func:`stored_result`), else its recipe solved afresh.
+
+    The recipe's targets are the sliders set; their values are what the sliders show. Raises
+    :class:`PresetError` (a preset for another kind of space, a damaged result) or ``KeyError`` (a source
+    missing from the library) before anything is returned.
+    """
+    state = _recipe_state(space, preset)
+    stored = stored_result(space, preset)  # raises PresetError for an edited or damaged one
+    if stored is None:
+        _check_kind(space, preset)  # a stored result made in this space counts whatever the preset says
+        state.set_attributes(preset.recipe.targets)
+        return state
+    if "base_lab" in stored:
+        lab = np.asarray(stored["base_lab"], dtype=np.float64)
+    else:
+        # An older preset (no lightness, checked by stored_result): hue and saturation only move a and
+        # b, so the uncoloured Lab is the result's L with the source's a, b.
+        lab = state.start.copy()
+        lab[:, 0] = np.asarray(stored["lab"], dtype=np.float64)[:, 0]
+    state.lab = lab
+    state.sliders = {name: min(max(value, 0.0), 1.0) for name, value in state.attributes(coloured=False).items()}
+    state.targets = {name: state.sliders[name] for name in preset.recipe.targets if name in state.sliders}
+    state.reached, state.at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
+    return state
+
+
+def from_state(state: EditState, name: str, description: str = "", fingerprint: str | None = None) -> Preset:
+    """A :class:`Preset` of an edit of a library material: targets where the sliders left the start, and the result.
+
+    A slider counts as a target when it shows more than 0.001 away from the start's value. Raises
+    ``KeyError`` when the edit's source is not a library material (a preset names one).
+    ``fingerprint``: the space's, when the caller has it already.
+    """
+    space = state.space
+    space.library_index(state.source)
+    start = state.start_attributes()
+    targets = {a: state.sliders[a] for a in space.attributes if abs(state.sliders[a] - start[a]) > 1e-3}
+    lab = state.apply()
+    result = {
+        "space_fingerprint": fingerprint or space.fingerprint(),
+        "space_label": space.label,
+        "lab": lab.tolist(),
+        "base_lab": state.lab.tolist(),
+        "coordinates": coordinates(lab).tolist(),
+        "attributes": {a: state.sliders[a] for a in space.attributes},
+        "reached": bool(state.reached),
+        "at_boundary": bool(state.at_boundary),
+    }
+    recipe = Recipe(targets, dict(state.hold), state.hue_shift_deg, state.saturation, state.lightness)
+    return Preset(name, state.source, recipe, space.score_kind, description, result)
 
 
 def stored_result(space: ControlSpace, preset: Preset) -> dict | None:

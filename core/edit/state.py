@@ -1,5 +1,9 @@
 """Editing a material in a control space: attribute targets through the inverse solve, colour controls after.
 
+:class:`EditState` owns one material's edit (the space, the start, the sliders set, the colour controls)
+and is what the add-on, the presets, the demo and the command line drive; :func:`edit` is the one
+solve it runs, a pure function of its arguments.
+
 A material's state is its per-component CIELab ``lab`` (K, 3) of PC coefficient triples. Attribute
 edits move the L column (the control-space coordinates, times 100) and keep a and b (the paper edits
 colour separately, Fig. 4).
@@ -25,12 +29,15 @@ gained. Every edit reports the attributes after the change.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
 from ..brdf.colour import RGB_TO_XYZ
+from ..errors import CoreError
+from ..limits import HOLD_WEIGHT
 from ..space.control import ControlSpace, coordinates
 from ..brdf.grid import N_PHI_D, N_THETA_D, N_THETA_H
 from .inverse import EditResult, solve
@@ -212,7 +219,7 @@ def edit(
     _check_lightness(lightness)
     if targets:
         result = solve(space.stacked, space.hull, x0, targets, hold, slide=slide)
-        new[:5, 0] = result.x * 100.0
+        new[:len(result.x), 0] = result.x * 100.0  # the coordinates are the L column
     coloured = colour_adjusted(space.basis, new, hue_shift_deg, saturation, lightness)
     after = dict(zip(space.attributes, space.attribute_values(coordinates(coloured)).tolist()))
     return EditOutcome(coloured, result, before, after, new)
@@ -251,3 +258,259 @@ def slider_path(space: ControlSpace, start: np.ndarray, attribute: str, values, 
 def reconstruct(space: ControlSpace, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Full MERL table (90, 90, 180, 3) in 1/sr and its measured mask for a material's per-PC Lab (K, 3)."""
     return space.basis.reconstruct(space.basis.from_lab(lab))
+
+
+# ------------------------------------------------------------------------------------------------
+# The edit of one material
+
+KIND = "perceptual-edit-state"
+FORMAT_VERSION = 1
+#: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
+LAB_LIMIT = 1e4
+
+
+class EditStateError(CoreError, ValueError):
+    """An edit state's input or stored form is not valid; the message names the field and what is expected."""
+
+
+def _lab_array(value, k: int, where: str) -> np.ndarray:
+    """``value`` as a float64 (k, 3) per-component Lab, finite and within +-:data:`LAB_LIMIT`."""
+    try:
+        lab = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        lab = None
+    if lab is None or lab.shape != (k, 3) or not np.all(np.isfinite(lab)) or np.abs(lab).max() > LAB_LIMIT:
+        shape = "unreadable" if lab is None else lab.shape
+        raise EditStateError(f"{where} must be {k} rows of 3 finite numbers within +-{LAB_LIMIT:g} "
+                             f"(per-component L, a, b), got {shape}")
+    return lab
+
+
+def _number(value, where: str, low: float = -math.inf, high: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(value) or not (low <= float(value) <= high):
+        raise EditStateError(f"{where} must be a finite number in [{low:g}, {high:g}], got {value!r}")
+    return float(value)
+
+
+def _per_attribute(mapping, attributes, where: str, low: float, high: float) -> dict[str, float]:
+    """``{attribute: number in [low, high]}`` with every name one of ``attributes``."""
+    if not isinstance(mapping, Mapping):
+        raise EditStateError(f"{where} must be a mapping of attribute: number, got {type(mapping).__name__}")
+    out = {}
+    for name, value in mapping.items():
+        if name not in attributes:
+            raise EditStateError(f"{where} names unknown attribute {name!r}; known: {', '.join(attributes)}")
+        out[name] = _number(value, f"{where}[{name!r}]", low, high)
+    return out
+
+
+def _colour(hue_shift_deg, saturation, lightness) -> tuple[float, float, float]:
+    """The colour controls checked as :func:`colour_adjusted` needs them: finite hue, saturation >= 0, lightness > 0."""
+    hue = _number(hue_shift_deg, "hue_shift_deg")
+    saturation = _number(saturation, "saturation", 0.0)
+    lightness = _number(lightness, "lightness", 0.0)
+    if lightness <= 0.0:
+        raise EditStateError(f"lightness must be a positive number (1 keeps the material), got {lightness}")
+    return hue, saturation, lightness
+
+
+def _sliders(values: Mapping[str, float]) -> dict[str, float]:
+    """What the sliders show for attribute values: each clipped to the sliders' [0, 1]."""
+    return {name: min(max(float(value), 0.0), 1.0) for name, value in values.items()}
+
+
+class EditState:
+    """One material's edit in a control space: its start, the sliders set, the colour controls.
+
+    ``space`` is the :class:`ControlSpace`; ``start`` (K, 3) the per-component CIELab of the material
+    the edit began with, ``source`` its name (a library material, a file, the artist's own shader);
+    ``hold`` ({attribute: weight in :data:`core.limits.HOLD_WEIGHT`}) keeps attributes near their start values in
+    every solve and ``slide`` lets the solve slide along the hull (both as :func:`edit`).
+
+    The state, on the sliders' [0, 1] scale:
+
+    - ``targets``: the sliders set since the start, each at the value it shows. A slider set stays a
+      target until the edit starts again, so the state for given slider values does not depend on
+      the order they were set in (:func:`slider_targets`), and every solve runs from ``start``, never
+      from the last state (chaining solves drifted 0.515 in coordinates over 100 cycles of one
+      slider on the built-in space).
+    - ``sliders``: what every slider shows: the attributes of ``lab``, clipped to [0, 1].
+    - ``lab`` (K, 3): the material after the attribute solve, before the colour controls.
+    - ``hue_shift_deg`` (degrees), ``saturation`` and ``lightness`` (factors): the colour controls of
+      :func:`colour_adjusted`, applied after the solve by :meth:`apply`. They have this one meaning
+      for the add-on, the presets and the command line.
+    - ``reached``, ``at_boundary``: how the last solve ended (True, False at the start).
+
+    Inputs are checked when they arrive (:class:`EditStateError`, a ``ValueError``, names the field).
+    """
+
+    def __init__(self, space: ControlSpace, start: np.ndarray, source: str = "", *,
+                 hold: Mapping[str, float] | None = None, slide: bool = True):
+        self.space = space
+        self.source = str(source)
+        self.start = _lab_array(start, space.basis.n_components, "the start's Lab")
+        self.hold = _per_attribute(hold or {}, space.attributes, "hold", *HOLD_WEIGHT)
+        self.slide = bool(slide)
+        self.lab = self.start.copy()
+        self.targets: dict[str, float] = {}
+        self.sliders = _sliders(self.start_attributes())
+        self.hue_shift_deg, self.saturation, self.lightness = 0.0, 1.0, 1.0
+        self.reached, self.at_boundary = True, False
+        self.solved_: EditOutcome | None = None  # the last solve's outcome (before the colour controls)
+        self.requested_: dict[str, float] = {}  # and the targets it was given
+
+    @classmethod
+    def from_library(cls, space: ControlSpace, name: str, **kwargs) -> "EditState":
+        """An edit starting at library material ``name`` of ``space`` (``KeyError`` when it has none)."""
+        lab = space.basis.to_lab(space.library_coefficients[space.library_index(name)])
+        return cls(space, lab, name, **kwargs)
+
+    @classmethod
+    def restore(cls, space: ControlSpace, start: np.ndarray, lab: np.ndarray, *, source: str = "",
+                targets: Mapping[str, float] | None = None, sliders: Mapping[str, float] | None = None,
+                hue_shift_deg: float = 0.0, saturation: float = 1.0, lightness: float = 1.0,
+                reached: bool = True, at_boundary: bool = False, hold: Mapping[str, float] | None = None,
+                slide: bool = True) -> "EditState":
+        """A state as it was stored (by :meth:`to_dict`, or on a Blender material), every field checked.
+
+        ``sliders`` defaults to the attributes of ``lab`` (clipped); a stored one is kept as it is, since
+        a slider may have been moved and not solved yet.
+        """
+        state = cls(space, start, source, hold=hold, slide=slide)
+        state.lab = _lab_array(lab, space.basis.n_components, "the edited Lab")
+        state.targets = _per_attribute(targets or {}, space.attributes, "targets", 0.0, 1.0)
+        state.sliders = (_sliders(state.attributes(coloured=False)) if sliders is None
+                         else _per_attribute(sliders, space.attributes, "sliders", 0.0, 1.0))
+        state.set_colour(hue_shift_deg, saturation, lightness)
+        state.reached, state.at_boundary = bool(reached), bool(at_boundary)
+        return state
+
+    # -- editing ---------------------------------------------------------------------------------
+    def set_attributes(self, moved: Mapping[str, float]) -> EditOutcome:
+        """Move sliders ``moved`` ({attribute: value in [0, 1]}) and solve, from the start, for every slider set.
+
+        Returns the solve's :class:`EditOutcome` (its ``lab`` and ``after`` before the colour controls).
+        """
+        moved = _per_attribute(moved, self.space.attributes, "slider values", 0.0, 1.0)
+        targets = slider_targets(self.targets, moved)
+        outcome = edit(self.space, self.start, targets, self.hold or None, slide=self.slide)
+        self.lab = outcome.lab  # no colour controls were passed: the solve's result itself
+        self.sliders = _sliders(outcome.after)
+        self.targets = {name: self.sliders[name] for name in targets}
+        self.reached, self.at_boundary = outcome.reached, outcome.at_boundary
+        self.solved_, self.requested_ = outcome, targets
+        return outcome
+
+    def set_attribute(self, name: str, value: float) -> EditOutcome:
+        """Move one slider and solve (:meth:`set_attributes`)."""
+        return self.set_attributes({name: value})
+
+    def set_colour(self, hue_shift_deg: float | None = None, saturation: float | None = None,
+                   lightness: float | None = None) -> None:
+        """Set the colour controls (None keeps one): hue shift in degrees, saturation and lightness factors.
+
+        Nothing is solved: the colour controls act on the solved material, in :meth:`apply`.
+        """
+        self.hue_shift_deg, self.saturation, self.lightness = _colour(
+            self.hue_shift_deg if hue_shift_deg is None else hue_shift_deg,
+            self.saturation if saturation is None else saturation,
+            self.lightness if lightness is None else lightness)
+
+    # -- reading ---------------------------------------------------------------------------------
+    def apply(self) -> np.ndarray:
+        """The edited material's per-component Lab (K, 3): the solved ``lab`` with the colour controls applied."""
+        return colour_adjusted(self.space.basis, self.lab, self.hue_shift_deg, self.saturation, self.lightness)
+
+    def _attributes_of(self, lab: np.ndarray) -> dict[str, float]:
+        return dict(zip(self.space.attributes, self.space.attribute_values(coordinates(lab)).tolist(), strict=True))
+
+    def attributes(self, coloured: bool = True) -> dict[str, float]:
+        """Normalised attribute values ([0, 1] scale, unclipped) of the edited material.
+
+        ``coloured`` False: of ``lab``, before the colour controls (what the solve reached).
+        """
+        return self._attributes_of(self.apply() if coloured else self.lab)
+
+    def start_attributes(self) -> dict[str, float]:
+        """Normalised attribute values of the start (unclipped)."""
+        return self._attributes_of(self.start)
+
+    def outcome(self) -> EditOutcome:
+        """The edit as :func:`edit` reports it: edited Lab, last solve, attributes before and after (coloured)."""
+        coloured = self.apply()
+        return EditOutcome(coloured, None if self.solved_ is None else self.solved_.solve, self.start_attributes(),
+                           self._attributes_of(coloured), self.lab.copy())
+
+    def status(self) -> str:
+        """One line on how the last solve ended ("target reached", or which targets it missed); "" before any."""
+        if self.solved_ is None:
+            return ""
+        if self.reached:
+            return "target reached" + (" at the boundary of real materials" if self.at_boundary else "")
+        after = self.solved_.after
+        missed = [f"{n} {after[n]:.2f} (target {v:.2f})" for n, v in self.requested_.items()
+                  if abs(after[n] - v) > 1e-3]
+        where = "stopped at the boundary of real materials" if self.at_boundary else "closest reachable"
+        return f"not reached, {where}: " + ", ".join(missed)
+
+    def bake(self, baker, **kwargs):
+        """The edited material baked by ``baker`` (a :class:`core.bake.lobes.CoefficientBaker` of the space's
+        basis): the :class:`core.bake.lobes.Bake` behind the lookup texture; ``kwargs`` go to the baker."""
+        return baker(self.space.basis.from_lab(self.apply()), **kwargs)
+
+    def lut_pixels(self, baker) -> np.ndarray:
+        """The lookup-texture pixels (m, 1 + n, 4) float32 of the edited material (``baker.lut``)."""
+        return baker.lut(self.space.basis.from_lab(self.apply()))
+
+    # -- stored form -----------------------------------------------------------------------------
+    def to_dict(self, fingerprint: str | None = None) -> dict:
+        """The state as JSON-able data, versioned (:data:`KIND`, :data:`FORMAT_VERSION`).
+
+        ``fingerprint``: the space's, when the caller has it already (:meth:`ControlSpace.fingerprint`
+        hashes the whole basis).
+        """
+        return {
+            "kind": KIND, "format_version": FORMAT_VERSION,
+            "space_fingerprint": fingerprint or self.space.fingerprint(),
+            "source": self.source,
+            "start": self.start.tolist(), "lab": self.lab.tolist(),
+            "targets": dict(self.targets), "sliders": dict(self.sliders),
+            "hold": dict(self.hold), "slide": self.slide,
+            "colour": {"hue_shift_deg": self.hue_shift_deg, "saturation": self.saturation,
+                       "lightness": self.lightness},
+            "reached": self.reached, "at_boundary": self.at_boundary,
+        }
+
+    @classmethod
+    def from_dict(cls, space: ControlSpace, data, where: str = "edit state") -> "EditState":
+        """The state of :meth:`to_dict` data, checked field by field and against ``space``'s fingerprint.
+
+        Raises :class:`EditStateError` naming ``where`` and the field at fault.
+        """
+        def fail(message):
+            raise EditStateError(f"{where}: {message}")
+
+        if not isinstance(data, Mapping):
+            fail("must be a JSON object")
+        if data.get("kind") != KIND:
+            fail(f"'kind' must be {KIND!r}, got {data.get('kind')!r}")
+        if data.get("format_version") != FORMAT_VERSION:
+            fail(f"format_version {data.get('format_version')!r} is not supported (this code reads {FORMAT_VERSION})")
+        if data.get("space_fingerprint") != space.fingerprint():
+            fail("it was made in another control space (its space_fingerprint differs); start the edit again here")
+        colour = data.get("colour", {})
+        if not isinstance(data.get("source", ""), str) or not isinstance(colour, Mapping):
+            fail("'source' must be a string and 'colour' an object")
+        for key in ("slide", "reached", "at_boundary"):
+            if not isinstance(data.get(key, True), bool):
+                fail(f"'{key}' must be true or false")
+        try:
+            return cls.restore(
+                space, data.get("start"), data.get("lab"), source=data.get("source", ""),
+                targets=data.get("targets", {}), sliders=data.get("sliders"), hold=data.get("hold", {}),
+                hue_shift_deg=colour.get("hue_shift_deg", 0.0), saturation=colour.get("saturation", 1.0),
+                lightness=colour.get("lightness", 1.0), reached=data.get("reached", True),
+                at_boundary=data.get("at_boundary", False), slide=data.get("slide", True))
+        except EditStateError as exc:
+            fail(str(exc))
