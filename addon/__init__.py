@@ -1,12 +1,16 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Blender-facing part of Perceptual Materials (the only package that imports ``bpy``).
 
-Modules: :mod:`.properties` (state on ``Material.perceptual``), :mod:`.live` (debounced slider ->
-solve -> bake -> texture), :mod:`.session` (loaded spaces, their files, background jobs),
-:mod:`.operators`, :mod:`.panels`, :mod:`.preferences` (the list of known spaces), :mod:`.plot`
-(slice plot), :mod:`.thumbnail` (Cycles asset thumbnails), :mod:`.nodes` (the lookup node group),
-:mod:`.render_scene` (reference renders) and :mod:`.guard` (turns a failure in any callback Blender
-calls on its own -- timer, handler, property update -- into a status line instead of a traceback).
+Modules: :mod:`.properties` (state on ``Material.perceptual``), :mod:`.stored` (that state read back
+and checked), :mod:`.live` (debounced slider -> the core's ``EditState`` -> bake -> texture),
+:mod:`.start` (where an edit starts: the material's own shader, the library, a file), :mod:`.session`
+(loaded spaces, their files, background jobs), :mod:`.operators` and :mod:`.prologue` (what every
+editing operator does first), :mod:`.panels`, :mod:`.preferences` (the list of known spaces),
+:mod:`.plot` (slice plot), :mod:`.principled` (perceptual sliders on a plain Principled BSDF: its own
+properties, operators and panels), :mod:`.thumbnail` (Cycles asset thumbnails), :mod:`.nodes` (the
+lookup node group), :mod:`.render_scene` (reference renders) and :mod:`.guard` (turns a failure in any
+callback Blender calls on its own -- timer, handler, property update -- into a status line instead of a
+traceback).
 
 ``register``/``unregister`` are symmetric and idempotent: registering twice, or unregistering
 when nothing is registered, is a no-op rather than an error.  Blender's add-on machinery can
@@ -67,6 +71,7 @@ def register():
         if not cls.is_registered:
             bpy.utils.register_class(cls)
     properties.register_pointer()
+    principled.register_pointer()
     plot.register()
     start.register()
     _remove_handlers()
@@ -81,6 +86,7 @@ def unregister():
     live.unregister()
     plot.unregister()
     start.unregister()
+    principled.unregister_pointer()
     properties.unregister_pointer()
     for cls in reversed(_classes):
         if cls.is_registered:

@@ -7,8 +7,9 @@ extension is installed. It
 1. opens a control space (:func:`open_space`): the human-rated one when the public upstream data is
    available, else the embedded default, whose attributes are *predicted* (built once, cached);
 2. moves one attribute of a library material (``metallic`` of ``red-fabric``; ``red-fabric2`` on the
-   human-rated space) from its start value to a target in equal slider steps, each step an inverse
-   solve from the start material, as the add-on solves a dragged slider (:func:`plan_edits`);
+   human-rated space) from its start value to a target in equal slider steps on one
+   :class:`core.edit.state.EditState`, as the add-on moves a dragged slider: each step an inverse
+   solve from the start material (:func:`plan_edits`);
 3. bakes every step's BRDF into the "PM Lookup BRDF" node group (:mod:`.nodes`) and renders it with
    Cycles on a sphere under a bundled HDRI (:mod:`.render_scene`);
 4. writes a contact sheet, the path in the L1-L2 slice over the attribute's heat map, the renders
@@ -39,7 +40,7 @@ from ..core.render import hdri as core_hdri
 from ..core.artifact import ArtifactError, write_bytes_atomic, write_text_atomic
 from ..core.bake.lobes import CoefficientBaker
 from ..core.space.control import ControlSpace, coordinates
-from ..core.edit.state import slider_path
+from ..core.edit.state import EditState
 from ..core.render.imagediff import exposure_scale, linear_to_srgb
 from ..core.space.build import build_human_space, load_or_build_default
 from . import nodes, render_scene
@@ -134,19 +135,20 @@ class Step:
 def plan_edits(space: ControlSpace, material: str, attribute: str, target: float, steps: int) -> list[Step]:
     """``steps`` slider positions from the material's start value of ``attribute`` to ``target``.
 
-    Step 0 is the unedited material; every step is solved from it, as the add-on solves a dragged
-    slider (:func:`core.edit.state.slider_path`), so each slider value has one state.
+    Step 0 is the unedited material; the steps move one slider of one edit (:class:`EditState`), which
+    solves every step from the start, as the add-on solves a dragged slider, so each slider value has
+    one state.
     """
     if attribute not in space.attributes:
         raise KeyError(f"unknown attribute {attribute!r}; this space has {', '.join(space.attributes)}")
     if steps < 2:
         raise ValueError(f"need at least 2 steps (start and target), got {steps}")
-    lab = space.basis.to_lab(space.library_coefficients[space.library_index(material)])
-    start = dict(zip(space.attributes, space.attribute_values(coordinates(lab)).tolist(), strict=True))
-    plan = [Step(0, start[attribute], lab, start, True, False)]
+    state = EditState.from_library(space, material)
+    start = state.start_attributes()
+    plan = [Step(0, start[attribute], state.start, start, True, False)]
     for k, value in enumerate(np.linspace(start[attribute], target, steps)[1:], 1):
         began = time.perf_counter()
-        (outcome,) = slider_path(space, lab, attribute, [float(value)])
+        outcome = state.set_attribute(attribute, float(value))
         step = Step(k, float(value), outcome.lab, outcome.after, bool(outcome.reached), bool(outcome.at_boundary))
         step.timings["edit_s"] = time.perf_counter() - began
         plan.append(step)

@@ -9,8 +9,9 @@ turns the exception into one line for the panel -- the material's status line or
 status line (:data:`.session.last_message`) -- and keeps the traceback for developers only:
 it is printed when the environment variable :data:`DEBUG_ENV` is set (``PERCEPTUAL_MATERIALS_DEBUG=1``).
 
-Nothing here imports ``bpy`` at module level, and :func:`message` never touches it, so job threads
-may use it.
+Nothing here imports ``bpy`` or another add-on module, and :func:`message` never touches Blender,
+so job threads may use it, and every add-on module may import this one. The add-on's status line
+itself belongs to :mod:`.session`, which hands it over with :func:`set_status_line` when imported.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import functools
 import os
 import sys
 import traceback
+
+from ..core.errors import CoreError
 
 #: Set this environment variable (to anything but "" or "0") to print the tracebacks of guarded failures.
 DEBUG_ENV = "PERCEPTUAL_MATERIALS_DEBUG"
@@ -30,11 +33,9 @@ def debug() -> bool:
 
 
 def _expected(exc: BaseException) -> bool:
-    """Errors whose message is already written for a user (the core's, the add-on's, file errors)."""
-    from ..core.errors import CoreError
-    from .session import SpaceError
-
-    return isinstance(exc, (CoreError, SpaceError, OSError, ValueError, KeyError))
+    """Errors whose message is already written for a user (the core's and the add-on's
+    :class:`core.errors.CoreError`, file errors)."""
+    return isinstance(exc, (CoreError, OSError, ValueError, KeyError))
 
 
 def message(exc: BaseException, where: str = "") -> str:
@@ -56,12 +57,21 @@ def message(exc: BaseException, where: str = "") -> str:
     return text
 
 
-def show_status(text: str) -> None:
-    """Show ``text`` on the add-on's status line (drawn under the material name) and redraw."""
-    from . import session
+_status_line = None  # show(text): the add-on's status line, set by set_status_line
 
-    session.last_message = text
-    session.redraw()
+
+def set_status_line(show) -> None:
+    """Send :func:`show_status` lines to ``show(text)`` (:mod:`.session` passes its status line)."""
+    global _status_line
+    _status_line = show
+
+
+def show_status(text: str) -> None:
+    """Show ``text`` on the add-on's status line (drawn under the material name); printed until there is one."""
+    if _status_line is None:
+        print(f"Perceptual Materials: {text}", file=sys.stderr)
+    else:
+        _status_line(text)
 
 
 def _call(function, args, kwargs, where: str, show, fallback):

@@ -13,6 +13,10 @@ decides the result, which keeps undo, redo and file loading consistent: :func:`a
 :func:`after_load` finish whatever edit the restored state still holds, exactly as the timer would
 have, and re-bake the look from the stored Lab.
 
+The edit itself is the core's :class:`core.edit.state.EditState`: :func:`edit_state` reads it from the
+material, the core solves and bakes, and :func:`write_solution` writes it back. This module keeps only
+what Blender needs around it: the timer, the property writes and the node group.
+
 Re-entrancy: while this module writes the solution back (the 14 sliders, the colour controls), the
 ``update`` callbacks fire again; :func:`writing` marks those writes so the callbacks ignore them.
 
@@ -30,16 +34,18 @@ import numpy as np
 
 from ..core import limits
 from ..core.edit import presets as core_presets
-from ..core.space.control import coordinates
-from ..core.edit.state import colour_adjusted, edit, slider_targets
+from ..core.edit.state import EditState
 from ..core.perception.ratings import ATTRIBUTES
+from ..core.space.control import coordinates
 from . import guard, nodes, plot, session
-from .properties import N_COMPONENTS, N_LAB, PATH_LENGTH
+from .stored import check_stored, current_lab, stored_state_problem
 
 #: Delay between the first slider change and the solve; later changes within it are coalesced.
 DEBOUNCE_S = 0.04
 #: Slider and solved values are float32 properties written from the same float64: equal or changed.
 _TOLERANCE = 1e-6
+#: Most points kept in the edit path shown by the slice plot (older ones are dropped).
+PATH_LENGTH = 64
 
 _pending: set[str] = set()  # names of materials with changes to solve
 _writing = 0  # > 0 while this module writes properties back
@@ -173,57 +179,6 @@ def _set_status(props, message: str) -> None:
 # State on the material
 
 
-class StoredStateError(ValueError):
-    """The edit state stored on a material (``lab``, ``solved``) is not what this add-on writes."""
-
-
-#: The stored arrays checked by :func:`stored_state_problem`: (property, length, what it is in words).
-_STORED = (("lab", N_LAB, "Lab"), ("solved", len(ATTRIBUTES), "slider values"))
-
-
-def stored_state_problem(props) -> str | None:
-    """Why the material's stored ``lab`` / ``solved`` cannot be used, in one line; None when they can.
-
-    Read from the raw ID properties, before anything reads them through RNA: RNA reads an array of
-    the wrong length or type as zeros (and Blender then drops it), which would restart the edit from
-    Lab 0 and report "target reached". A missing array on an edited material is a problem too (that
-    is what a dropped one looks like afterwards). Only meaningful once a space is chosen.
-    """
-    if props.space_kind == 'NONE':
-        return None
-    for key, size, what in _STORED:
-        raw = props.get(key)
-        if raw is None:
-            problem = "is missing"
-        elif not hasattr(raw, "typecode"):
-            problem = f"is a {type(raw).__name__}, not {size} numbers"
-        elif raw.typecode not in "fd":
-            problem = f"holds {'integers' if raw.typecode == 'i' else 'values of another type'}, not {size} numbers"
-        elif len(raw) != size:
-            problem = f"has {len(raw)} values instead of {size}"
-        elif not np.all(np.isfinite(np.asarray(raw.to_list(), dtype=np.float64))):
-            problem = "holds NaN or infinity"
-        else:
-            continue
-        start = f"from {props.source}" if props.source else "again"
-        return (f"the stored {what} of material {props.id_data.name!r} {problem} (saved by another version "
-                f"or changed by a script); press Reset to start {start}")
-    return None
-
-
-def check_stored(props) -> None:
-    """Raise :class:`StoredStateError` when :func:`stored_state_problem` finds one."""
-    problem = stored_state_problem(props)
-    if problem is not None:
-        raise StoredStateError(problem)
-
-
-def current_lab(props) -> np.ndarray:
-    """The stored per-component Lab (5, 3), before the colour controls; checked first (:func:`check_stored`)."""
-    check_stored(props)
-    return np.asarray(props.lab, dtype=np.float64).reshape(N_COMPONENTS, 3)
-
-
 #: Raw ID property on the ``perceptual`` group: 2 once ``hue_shift`` is stored in radians. Files of the
 #: add-on from before that change have no marker and hold degrees (see :func:`migrate_units`).
 UNITS_KEY = "units_version"
@@ -266,10 +221,22 @@ def hue_shift_deg(props) -> float:
     return math.degrees(props.hue_shift)
 
 
-def effective_lab(props, space, lab: np.ndarray | None = None) -> np.ndarray:
-    """The Lab (5, 3) that is rendered: the stored one with lightness, hue shift and saturation applied."""
-    lab = current_lab(props) if lab is None else lab
-    return colour_adjusted(space.basis, lab, hue_shift_deg(props), props.saturation, props.lightness)
+def edit_state(material, loaded, start: np.ndarray | None = None) -> EditState:
+    """The material's edit as the core's :class:`EditState`, read from its properties (checked first).
+
+    The start is :func:`start_lab` unless given; the sliders set since then (``targeted``) are the
+    targets, at the values their sliders show; the Lab is the stored float32 one, so whatever is
+    computed from the state (the look, a preset) is a function of the saved state alone.
+    """
+    props, space = material.perceptual, loaded.space
+    lab = current_lab(props)
+    names = [n for n in ATTRIBUTES if n in space.attributes]
+    return EditState.restore(
+        space, start_lab(material, loaded) if start is None else start, lab, source=props.source,
+        targets={n: float(getattr(props, n)) for i, n in enumerate(ATTRIBUTES) if props.targeted[i] and n in names},
+        sliders={n: float(getattr(props, n)) for n in names},
+        hue_shift_deg=hue_shift_deg(props), saturation=props.saturation, lightness=props.lightness,
+        reached=props.reached, at_boundary=props.at_boundary)
 
 
 def pending_targets(props, space) -> dict[str, float]:
@@ -287,34 +254,23 @@ def has_pending(props) -> bool:
     return any(abs(getattr(props, n) - props.solved[i]) > _TOLERANCE for i, n in enumerate(ATTRIBUTES))
 
 
-def write_solution(props, space, lab: np.ndarray, values: dict, reached: bool = True,
-                   at_boundary: bool = False, status: str = "") -> None:
-    """Store a solved state: Lab, sliders (= ``values``, clipped to [0, 1]), ``solved``, report, path point."""
+def write_solution(props, state: EditState, status: str = "") -> None:
+    """Store a solved state: its Lab, the sliders (= ``state.sliders``), ``solved``, the report, a path point."""
     with writing():
         mark_units(props)  # every start, preset and solve comes through here
-        props.lab = np.asarray(lab, dtype=np.float64).ravel().tolist()
+        props.lab = np.asarray(state.lab, dtype=np.float64).ravel().tolist()
         solved = list(props.solved)
         for i, name in enumerate(ATTRIBUTES):
-            if name in values:
-                # Normalised values may leave [0, 1] slightly; the slider would clamp but `solved` not.
-                setattr(props, name, float(np.clip(values[name], 0.0, 1.0)))
+            if name in state.sliders:
+                setattr(props, name, state.sliders[name])
             solved[i] = getattr(props, name)  # attributes the space lacks never count as pending
         props.solved = solved
-        props.reached, props.at_boundary = bool(reached), bool(at_boundary)
+        props.reached, props.at_boundary = bool(state.reached), bool(state.at_boundary)
         props.status = status
         point = props.path.add()
-        point.x = coordinates(np.asarray(lab)).tolist()
+        point.x = coordinates(state.lab).tolist()
         while len(props.path) > PATH_LENGTH:
             props.path.remove(0)
-
-
-def _report(outcome, targets: dict) -> str:
-    if outcome.reached:
-        return "target reached" + (" at the boundary of real materials" if outcome.at_boundary else "")
-    missed = [f"{n} {outcome.after[n]:.2f} (target {v:.2f})" for n, v in targets.items()
-              if abs(outcome.after[n] - v) > 1e-3]
-    where = "stopped at the boundary of real materials" if outcome.at_boundary else "closest reachable"
-    return f"not reached, {where}: " + ", ".join(missed)
 
 
 def update(material, loaded, look: bool = True) -> bool:
@@ -330,24 +286,21 @@ def update(material, loaded, look: bool = True) -> bool:
             "changed); press Reset to start again from the starting material in this space")
     if not props.source:  # bound to a space, but no start chosen yet: nothing to edit from
         return False
-    targets = pending_targets(props, space)
-    if targets:
-        # Solved from the starting material with every slider set so far, never from the last state:
-        # the state is then a function of the slider values alone (chained solves drifted 0.515 in
-        # coordinates over 100 cycles of one slider on the built-in space).
-        targets = slider_targets({n: float(getattr(props, n)) for i, n in enumerate(ATTRIBUTES)
-                                  if props.targeted[i] and n in space.attributes}, targets)
-        outcome = edit(space, start_lab(material, loaded), targets)
+    moved = pending_targets(props, space)
+    if moved:
+        # Solved from the starting material with every slider set so far, never from the last state
+        # (EditState.set_attributes): the state is then a function of the slider values alone.
+        state = edit_state(material, loaded)
+        state.set_attributes(moved)
         with writing():
-            props.targeted = [t or n in targets for t, n in zip(props.targeted, ATTRIBUTES)]
-        write_solution(props, space, outcome.lab, outcome.after, outcome.reached, outcome.at_boundary,
-                       _report(outcome, targets))
+            props.targeted = [t or n in state.targets for t, n in zip(props.targeted, ATTRIBUTES)]
+        write_solution(props, state, state.status())
     if look:
         # From the stored (float32) Lab, not the solver's float64 one: the look is then a function
         # of the saved state alone, and re-baking after an undo or a reload gives the same pixels.
-        apply_look(material, loaded, effective_lab(props, loaded.space))
+        apply_look(material, loaded)
     plot.schedule(material)
-    return bool(targets)
+    return bool(moved)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -380,15 +333,18 @@ def _assigned(material, group) -> bool:
                for link in node.outputs[0].links)
 
 
-def apply_look(material, loaded, lab: np.ndarray) -> None:
-    """Bake the effective Lab (5, 3) and show it on ``material`` (its own node group and texture).
+def apply_look(material, loaded, state: EditState | None = None) -> None:
+    """Bake the edited material (``state``, else :func:`edit_state`) and show it on ``material`` (its own
+    node group and texture).
 
     The fast path rewrites only the texture's pixels; the group is created, and wired beside the
     user's nodes, only the first time (or after a revert). Relinking every time would make EEVEE
     recompile the material's shader on every slider step.
     """
     props = material.perceptual
-    bake = loaded.baker(loaded.space.basis.from_lab(lab))
+    if state is None:  # the look is the stored Lab with the colour controls: it needs no start
+        state = edit_state(material, loaded, start=current_lab(props))
+    bake = state.bake(loaded.baker)
     own = props.node_group is not None and _owns(material, props.node_group)
     name = props.node_group.name if own else _group_name(material)
     group = nodes.ensure_lut_node_group(bake, name)
@@ -415,9 +371,7 @@ def revert(material) -> bool:
 
 def start_from_library(material, loaded, name: str) -> None:
     """Restart the edit from library material ``name``: its Lab, its attributes, no colour change."""
-    space = loaded.space
-    lab = space.basis.to_lab(space.library_coefficients[space.library_index(name)])
-    start_at(material, loaded, lab, name, f"started from {name}")
+    _restart(material, loaded, EditState.from_library(loaded.space, name), f"started from {name}")
 
 
 #: Custom property holding the last start made from the material's own shader or a file (JSON): its
@@ -439,7 +393,7 @@ def recorded_start(material, loaded) -> dict | None:
 
 
 def start_lab(material, loaded) -> np.ndarray:
-    """Per-component Lab (5, 3) of the edit's start: the library material, or the recorded own or file start.
+    """Per-component Lab (K, 3) of the edit's start: the library material, or the recorded own or file start.
 
     Every slider solve starts here, so a slider value gives one state whatever path led to it. Falls
     back to the current state only for an edit whose start is known neither way (a preset's source
@@ -454,29 +408,68 @@ def start_lab(material, loaded) -> np.ndarray:
     return current_lab(props)
 
 
-def start_at(material, loaded, lab: np.ndarray, source: str, status: str) -> None:
-    """Restart the edit at per-component Lab ``lab`` (5, 3), named ``source``: its attributes, no colour change."""
-    space = loaded.space
-    values = dict(zip(space.attributes, space.attribute_values(coordinates(lab)).tolist(), strict=True))
+def _restart(material, loaded, state: EditState, status: str, path_from_start: bool = False) -> None:
+    """Make ``state`` (a new edit) the material's: its source, colour controls, sliders set and solution.
+
+    ``path_from_start``: the edit path begins at the start (a preset's), not at the solution alone.
+    """
     props = material.perceptual
     with writing():
-        props.source = source
+        props.source = state.source
         # Starting again makes this space the one the edit belongs to (Reset after a space changed).
-        props.space_fingerprint, props.space_label = loaded.fingerprint, space.label
-        props.hue_shift, props.saturation, props.lightness = 0.0, 1.0, 1.0
-        props.targeted = [False] * len(ATTRIBUTES)
+        props.space_fingerprint, props.space_label = loaded.fingerprint, loaded.space.label
+        props.hue_shift = math.radians(state.hue_shift_deg)
+        props.saturation, props.lightness = state.saturation, state.lightness
+        props.targeted = [n in state.targets for n in ATTRIBUTES]
         props.path.clear()
-    write_solution(props, space, lab, values, status=status)
+        if path_from_start:
+            props.path.add().x = coordinates(state.start).tolist()
+    write_solution(props, state, status)
     _pending.discard(material.name_full)
-    apply_look(material, loaded, effective_lab(props, loaded.space))
+    apply_look(material, loaded)
     plot.schedule(material)
+
+
+def start_at(material, loaded, lab: np.ndarray, source: str, status: str) -> None:
+    """Restart the edit at per-component Lab ``lab`` (K, 3), named ``source``: its attributes, no colour change."""
+    _restart(material, loaded, EditState(loaded.space, lab, source), status)
+
+
+def surface_shader(material):
+    """The node feeding the active Material Output's Surface, unless it is the add-on's own group; else None."""
+    tree = material.node_tree if material is not None else None
+    if tree is None:
+        return None
+    outputs = sorted((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"),
+                     key=lambda n: not n.is_active_output)
+    for out in outputs[:1]:
+        surface = out.inputs["Surface"]
+        if surface.is_linked and surface.links[0].from_node.name != nodes.NODE_NAME:
+            return surface.links[0].from_node
+    return None
+
+
+def wait_for_choice(material, loaded) -> bool:
+    """Called when a space is chosen: if the material renders its own shader, change nothing and say so.
+
+    Returns True when it waits (the caller then starts nothing); False when the material shows the edit
+    already or has no surface shader, where starting from a library material changes nothing of the user's.
+    """
+    props = material.perceptual
+    if props.applied or surface_shader(material) is None:
+        return False
+    with writing():
+        props.source = ""
+        props.space_fingerprint, props.space_label = loaded.fingerprint, loaded.space.label
+        props.status = "Choose a start: this material, a library material or a file"
+    return True
 
 
 def bind_space(material, loaded, kind: str, path: str = "") -> None:
     """Edit ``material`` in ``loaded``'s space from now on, starting again from its source (if in it).
 
     A material that renders its own surface shader is left untouched until the user picks a start
-    (:func:`.start.wait_for_choice`); "Start from this material" is then offered first.
+    (:func:`wait_for_choice`); "Start from this material" (:mod:`.start`) is then offered first.
     """
     props = material.perceptual
     space = loaded.space
@@ -484,8 +477,7 @@ def bind_space(material, loaded, kind: str, path: str = "") -> None:
         mark_units(props)  # the colour controls can be set before a start is chosen
         props.space_kind = kind
         props.space_path = path if kind == 'FILE' else ""
-    from . import start  # deferred: start imports this module
-    if start.wait_for_choice(material, loaded):  # the material has its own shader: keep it until asked
+    if wait_for_choice(material, loaded):  # the material has its own shader: keep it until asked
         return
     source = props.source if props.source in space.library_names else space.library_names[0]
     start_from_library(material, loaded, source)
@@ -494,63 +486,16 @@ def bind_space(material, loaded, kind: str, path: str = "") -> None:
 def apply_preset(material, loaded, preset) -> None:
     """Set the material to a preset's result (stored when made in this space, else solved afresh).
 
-    Everything that can fail (unknown source, a preset for another kind of space) fails before the
-    material is touched.
+    Everything that can fail (unknown source, a preset for another kind of space, a damaged result)
+    fails before the material is touched (:func:`core.edit.presets.state_of`).
     """
-    space = loaded.space
-    source = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
-    # The stored result counts only when it was made in this space and its numbers check out.
-    stored = core_presets.stored_result(space, preset)  # raises PresetError for an edited or damaged one
-    if stored is not None and "base_lab" in stored:
-        lab = np.asarray(stored["base_lab"], dtype=np.float64)
-        reached, at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
-    elif stored is not None:
-        # An older preset (no lightness, checked by stored_result): hue and saturation only move a and
-        # b, so the uncoloured Lab is the result's L with the source's a, b.
-        lab = source.copy()
-        lab[:, 0] = np.asarray(stored["lab"], dtype=np.float64)[:, 0]
-        reached, at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
-    else:
-        _, outcome = core_presets.apply(space, preset)  # raises PresetError for the wrong kind of space
-        lab, reached, at_boundary = outcome.uncoloured, outcome.reached, outcome.at_boundary
-    values = dict(zip(space.attributes, space.attribute_values(coordinates(lab)).tolist(), strict=True))
-    props = material.perceptual
-    with writing():
-        props.source = preset.source
-        props.space_fingerprint, props.space_label = loaded.fingerprint, space.label
-        props.hue_shift = math.radians(preset.recipe.hue_shift_deg)
-        props.saturation = preset.recipe.saturation
-        props.lightness = preset.recipe.lightness
-        props.targeted = [n in preset.recipe.targets for n in ATTRIBUTES]
-        props.path.clear()
-        props.path.add().x = coordinates(source).tolist()
-    write_solution(props, space, lab, values, reached, at_boundary, f"preset {preset.name!r}")
-    _pending.discard(material.name_full)
-    apply_look(material, loaded, effective_lab(props, loaded.space))
-    plot.schedule(material)
+    state = core_presets.state_of(loaded.space, preset)
+    _restart(material, loaded, state, f"preset {preset.name!r}", path_from_start=True)
 
 
 def preset_from_state(material, loaded, name: str, description: str = ""):
     """A :class:`core.edit.presets.Preset` of the material's edit: targets where the sliders left the source."""
-    props = material.perceptual
-    space = loaded.space
-    source = space.basis.to_lab(space.library_coefficients[space.library_index(props.source)])
-    start = dict(zip(space.attributes, space.attribute_values(coordinates(source)).tolist(), strict=True))
-    targets = {a: float(getattr(props, a)) for a in space.attributes if abs(getattr(props, a) - start[a]) > 1e-3}
-    lab = effective_lab(props, space)
-    result = {
-        "space_fingerprint": loaded.fingerprint,
-        "space_label": space.label,
-        "lab": lab.tolist(),
-        "base_lab": current_lab(props).tolist(),
-        "coordinates": coordinates(lab).tolist(),
-        "attributes": {a: float(getattr(props, a)) for a in space.attributes},
-        "reached": bool(props.reached),
-        "at_boundary": bool(props.at_boundary),
-    }
-    recipe = core_presets.Recipe(targets, {}, hue_shift_deg(props), float(props.saturation),
-                                 float(props.lightness))
-    return core_presets.Preset(name, props.source, recipe, space.score_kind, description, result)
+    return core_presets.from_state(edit_state(material, loaded), name, description, loaded.fingerprint)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -3,9 +3,10 @@
 
 Operators only gather options, check them and call :mod:`.live` / :mod:`.session`; every failure
 is a ``self.report({'ERROR'}, ...)`` and ``{'CANCELLED'}`` before anything was changed, never a
-traceback. Operators that change data have ``{'REGISTER', 'UNDO'}``. Slow work (building or
-downloading a space) runs as a :mod:`.session` job; its result is applied to the material when the
-job ends, and that application is pushed as an undo step of its own.
+traceback (the prologue they share: :func:`.prologue.material_operator`). Operators that change data
+have ``{'REGISTER', 'UNDO'}``. Slow work (building or downloading a space) runs as a :mod:`.session`
+job; its result is applied to the material when the job ends, and that application is pushed as an
+undo step of its own.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from bpy.props import EnumProperty, StringProperty
 from bpy.types import Operator
 
 from ..core.edit import presets as core_presets
-from . import live, session, thumbnail
+from . import live, session, start, thumbnail
+from .prologue import MaterialOperator, material_operator
 from .properties import active_material
 
 #: Presets shipped with the extension (``presets/`` at its root).
@@ -116,23 +118,6 @@ def _undo_push(message: str) -> None:
         pass
 
 
-class _MaterialOperator:
-    """Mixin: available when there is a material to edit."""
-
-    @classmethod
-    def poll(cls, context):
-        return active_material(context) is not None
-
-
-def _edit_space(operator, material):
-    """The loaded space of ``material``, or None after reporting why not (the operator then cancels)."""
-    try:
-        return session.for_material(material.perceptual)
-    except session.SpaceError as exc:
-        operator.report({'ERROR'}, str(exc))
-        return None
-
-
 # ------------------------------------------------------------------------------------------------
 # Control spaces
 
@@ -164,7 +149,7 @@ def _bind_result(target, job, kind: str) -> None:
     live.bind_space(target, job.result, kind, str(job.result.path) if kind == 'FILE' else "")
 
 
-class APPEARANCE_OT_use_builtin_space(_MaterialOperator, Operator):
+class APPEARANCE_OT_use_builtin_space(MaterialOperator, Operator):
     """Edit with the built-in control space: works offline; its attributes are predicted by a model, \
 not rated by people. Built once on first use (about a minute), then cached"""
 
@@ -172,8 +157,8 @@ not rated by people. Built once on first use (about a minute), then cached"""
     bl_label = "Built-in Space"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        material = active_material(context)
+    @material_operator(space=False)
+    def execute(self, context, material, _loaded):
         path = session.builtin_space_path()
         loaded = session.cached(path)
         if loaded is not None:
@@ -196,7 +181,7 @@ not rated by people. Built once on first use (about a minute), then cached"""
         return {'FINISHED'}
 
 
-class APPEARANCE_OT_use_human_space(_MaterialOperator, Operator):
+class APPEARANCE_OT_use_human_space(MaterialOperator, Operator):
     """Edit with the human-rated control space of Serrano et al. 2016: the one built here, else a \
 human-rated file you loaded or listed in the preferences, else built from the public data (downloaded \
 first, with Preferences > System > Network > Allow Online Access on, unless it is already on this computer)"""
@@ -205,10 +190,10 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
     bl_label = "Human-Rated Space"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
+    @material_operator(space=False)
+    def execute(self, context, material, _loaded):
         from ..core.upstream import store as data
 
-        material = active_material(context)
         path = session.human_space_path()
         loaded = session.cached(path)
         if loaded is not None:
@@ -276,7 +261,7 @@ def _local_upstream() -> Path | None:
     return None
 
 
-class APPEARANCE_OT_load_space(_MaterialOperator, Operator):
+class APPEARANCE_OT_load_space(MaterialOperator, Operator):
     """Edit with a control space from a file (.npz written by `python -m core build-space`); the file is \
 added to the list of spaces in the add-on's preferences"""
 
@@ -292,19 +277,15 @@ added to the list of spaces in the add-on's preferences"""
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
-    def execute(self, context):
-        material = active_material(context)
+    @material_operator(session.SpaceError, space=False)
+    def execute(self, context, material, _loaded):
         path = Path(bpy.path.abspath(self.filepath)) if self.filepath else None
         if path is None or not path.is_file():
             what = "is not a file" if path is not None and path.exists() else "not found"
             self.report({'ERROR'}, f"Control space file {what}: {self.filepath or '(none given)'}; expected "
                         f"{session.SPACE_FILE_EXPECTED}")
             return {'CANCELLED'}
-        try:
-            loaded = session.load(path)
-        except session.SpaceError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        loaded = session.load(path)
         live.bind_space(material, loaded, 'FILE', self.filepath)
         session.remember(path)
         self.report({'INFO'}, f"Using {loaded.space.label}")
@@ -346,7 +327,7 @@ def _library_items(self, context):
     return items
 
 
-class APPEARANCE_OT_choose_source(_MaterialOperator, Operator):
+class APPEARANCE_OT_choose_source(MaterialOperator, Operator):
     """Start the edit from a material of the control space's library (type to search)"""
 
     bl_idname = "appearance.choose_source"
@@ -361,11 +342,8 @@ class APPEARANCE_OT_choose_source(_MaterialOperator, Operator):
         context.window_manager.invoke_search_popup(self)
         return {'RUNNING_MODAL'}
 
-    def execute(self, context):
-        material = active_material(context)
-        loaded = _edit_space(self, material)
-        if loaded is None:
-            return {'CANCELLED'}
+    @material_operator()
+    def execute(self, context, material, loaded):
         if self.source not in loaded.space.library_names:
             self.report({'ERROR'}, f"No material {self.source!r} in the library of {loaded.space.label}")
             return {'CANCELLED'}
@@ -373,61 +351,46 @@ class APPEARANCE_OT_choose_source(_MaterialOperator, Operator):
         return {'FINISHED'}
 
 
-class APPEARANCE_OT_reset(_MaterialOperator, Operator):
+class APPEARANCE_OT_reset(MaterialOperator, Operator):
     """Go back to the starting material: undo every attribute and colour change"""
 
     bl_idname = "appearance.reset"
     bl_label = "Reset"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        material = active_material(context)
-        loaded = _edit_space(self, material)
-        if loaded is None:
-            return {'CANCELLED'}
-        from . import start  # deferred: start imports live, which this module's users import first
-
-        try:
-            if not start.restart(material, loaded):  # a start from the material or a file, else the library
-                live.start_from_library(material, loaded, material.perceptual.source)
-        except KeyError as exc:
-            self.report({'ERROR'}, str(exc).strip("'\""))
-            return {'CANCELLED'}
+    @material_operator(KeyError)  # a source missing from the library
+    def execute(self, context, material, loaded):
+        if not start.restart(material, loaded):  # a start from the material or a file, else the library
+            live.start_from_library(material, loaded, material.perceptual.source)
         return {'FINISHED'}
 
 
-class APPEARANCE_OT_revert(_MaterialOperator, Operator):
+class APPEARANCE_OT_revert(MaterialOperator, Operator):
     """Restore the material's original shading (its own nodes were kept); the edit can be applied again"""
 
     bl_idname = "appearance.revert"
     bl_label = "Revert"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        if not live.revert(active_material(context)):
+    @material_operator(space=False)
+    def execute(self, context, material, _loaded):
+        if not live.revert(material):
             self.report({'WARNING'}, "This material shows its original shading already")
             return {'CANCELLED'}
         self.report({'INFO'}, "Original shading restored")
         return {'FINISHED'}
 
 
-class APPEARANCE_OT_apply(_MaterialOperator, Operator):
+class APPEARANCE_OT_apply(MaterialOperator, Operator):
     """Show the edited look on the material again (after Revert)"""
 
     bl_idname = "appearance.apply"
     bl_label = "Apply"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        material = active_material(context)
-        loaded = _edit_space(self, material)
-        if loaded is None:
-            return {'CANCELLED'}
-        try:
-            live.apply_look(material, loaded, live.effective_lab(material.perceptual, loaded.space))
-        except ValueError as exc:  # e.g. a stored state the bake cannot fit
-            self.report({'ERROR'}, f"Could not apply the edit: {exc}")
-            return {'CANCELLED'}
+    @material_operator(ValueError, prefix="Could not apply the edit: ")  # e.g. a state the bake cannot fit
+    def execute(self, context, material, loaded):
+        live.apply_look(material, loaded)
         return {'FINISHED'}
 
 
@@ -439,7 +402,7 @@ def _slug(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-") or "preset"
 
 
-class APPEARANCE_OT_save_preset(_MaterialOperator, Operator):
+class APPEARANCE_OT_save_preset(MaterialOperator, Operator):
     """Save the edit (starting material, attribute targets, colour, and the result) as a preset"""
 
     bl_idname = "appearance.save_preset"
@@ -454,26 +417,19 @@ class APPEARANCE_OT_save_preset(_MaterialOperator, Operator):
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
 
-    def execute(self, context):
-        material = active_material(context)
-        loaded = _edit_space(self, material)
-        if loaded is None:
-            return {'CANCELLED'}
+    @material_operator(KeyError, OSError, ValueError, prefix="Could not save the preset: ")
+    def execute(self, context, material, loaded):
         if not self.name.strip():
             self.report({'ERROR'}, "A preset needs a name")
             return {'CANCELLED'}
-        try:
-            preset = live.preset_from_state(material, loaded, self.name.strip(), self.description)
-            path = user_presets_dir() / f"{_slug(self.name)}.json"
-            core_presets.save(path, preset)
-        except (KeyError, OSError, ValueError) as exc:
-            self.report({'ERROR'}, f"Could not save the preset: {exc}")
-            return {'CANCELLED'}
+        preset = live.preset_from_state(material, loaded, self.name.strip(), self.description)
+        path = user_presets_dir() / f"{_slug(self.name)}.json"
+        core_presets.save(path, preset)
         self.report({'INFO'}, f"Saved preset to {path}")
         return {'FINISHED'}
 
 
-class APPEARANCE_OT_load_preset(_MaterialOperator, Operator):
+class APPEARANCE_OT_load_preset(MaterialOperator, Operator):
     """Apply a preset to the material (its stored result when made in this space, else its recipe)"""
 
     bl_idname = "appearance.load_preset"
@@ -491,11 +447,8 @@ class APPEARANCE_OT_load_preset(_MaterialOperator, Operator):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
-    def execute(self, context):
-        material = active_material(context)
-        loaded = _edit_space(self, material)
-        if loaded is None:
-            return {'CANCELLED'}
+    @material_operator()
+    def execute(self, context, material, loaded):
         path = bpy.path.abspath(self.filepath)
         if Path(path).exists() and not Path(path).is_file():  # a FIFO would block the read forever
             self.report({'ERROR'}, f"Preset {path} is not a file (a folder or a pipe); pick a .json preset")
@@ -516,7 +469,7 @@ class APPEARANCE_OT_load_preset(_MaterialOperator, Operator):
         return {'FINISHED'}
 
 
-class APPEARANCE_OT_save_asset(_MaterialOperator, Operator):
+class APPEARANCE_OT_save_asset(MaterialOperator, Operator):
     """Mark the material as an asset, with a thumbnail, so it appears in the Asset Browser"""
 
     bl_idname = "appearance.save_asset"
@@ -531,15 +484,11 @@ class APPEARANCE_OT_save_asset(_MaterialOperator, Operator):
     hdri_path: StringProperty(name="HDRI", subtype='FILE_PATH', default="",
                               description="Equirectangular HDRI for the Cycles thumbnail (empty: a bundled one)")
 
-    def execute(self, context):
-        material = active_material(context)
+    @material_operator(thumbnail.ThumbnailError, space=False)
+    def execute(self, context, material, _loaded):
         pixels = None
-        if self.thumbnail == 'CYCLES':
-            try:  # rendered before anything is marked: a bad HDRI changes nothing
-                pixels = thumbnail.render(material, self.hdri_path or None)
-            except thumbnail.ThumbnailError as exc:
-                self.report({'ERROR'}, str(exc))
-                return {'CANCELLED'}
+        if self.thumbnail == 'CYCLES':  # rendered before anything is marked: a bad HDRI changes nothing
+            pixels = thumbnail.render(material, self.hdri_path or None)
         material.asset_mark()
         if pixels is not None:
             thumbnail.set_preview(material, pixels)

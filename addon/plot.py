@@ -263,7 +263,7 @@ def update(material, space) -> bool:
     """Draw the material's plot now from its stored state; False when the state has no point yet."""
     if _previews is None:
         return False
-    from .live import current_lab
+    from .stored import current_lab
 
     props = material.perceptual
     attribute = props.active_attribute

@@ -31,6 +31,7 @@ import bpy
 import numpy as np
 
 from ..core.artifact import ArtifactError
+from ..core.errors import CoreError
 from ..core.space.control import KIND as SPACE_KIND
 from ..core.space.control import ControlSpace
 from . import guard
@@ -46,7 +47,7 @@ SPACE_FILE_EXPECTED = ("a control space: a .npz file written by `python -m core 
                        "add-on")
 
 
-class SpaceError(Exception):
+class SpaceError(CoreError):
     """A control space is missing or unreadable; the message says which and what to do."""
 
 
@@ -432,8 +433,19 @@ class Job:
 
 
 _jobs: dict[str, Job] = {}
-#: The last finished job's message, shown in the panel until the next job starts.
+#: The add-on's status line (drawn under the material name): the last finished job's message, or a
+#: guarded failure's (:func:`show_status`); shown in the panel until the next job starts.
 last_message = ""
+
+
+def show_status(text: str) -> None:
+    """Show ``text`` on the add-on's status line and redraw (:func:`.guard.show_status` sends its lines here)."""
+    global last_message
+    last_message = text
+    redraw()
+
+
+guard.set_status_line(show_status)
 
 
 def start(key: str, label: str, work, on_done=None, steps: int | None = None) -> Job:

@@ -2,7 +2,7 @@
 """Where an edit starts: the artist's own material (the default), a library material, or a MERL / .h5 file.
 
 Choosing a control space for a material that already renders a surface shader changes nothing in the
-material (:func:`wait_for_choice`, called by :func:`.live.bind_space`): the panel then offers
+material (:func:`.live.wait_for_choice`, called by :func:`.live.bind_space`): the panel then offers
 *Start from This Material* first, with the library search and *Start from File* beside it.
 
 *Start from This Material* (:class:`APPEARANCE_OT_start_from_material`) reads the material's Principled
@@ -30,7 +30,9 @@ import numpy as np
 from bpy.props import StringProperty
 from bpy.types import Operator
 
+from ..core.errors import CoreError
 from . import live, nodes, session, thumbnail
+from .prologue import material_operator
 from .properties import active_material
 
 #: Custom property of the material: JSON of the last start made from the material or a file.
@@ -78,26 +80,12 @@ def comparison_preview(material):
 # Reading the material
 
 
-def surface_shader(material):
-    """The node feeding the active Material Output's Surface, unless it is the add-on's own group; else None."""
-    tree = material.node_tree if material is not None else None
-    if tree is None:
-        return None
-    outputs = sorted((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"),
-                     key=lambda n: not n.is_active_output)
-    for out in outputs[:1]:
-        surface = out.inputs["Surface"]
-        if surface.is_linked and surface.links[0].from_node.name != nodes.NODE_NAME:
-            return surface.links[0].from_node
-    return None
-
-
 def find_principled(material):
     """The Principled BSDF the material renders with (or rendered with before the edit), else None."""
     tree = material.node_tree
     if tree is None:
         return None
-    shader = surface_shader(material)
+    shader = live.surface_shader(material)
     if shader is not None and shader.bl_idname == _PRINCIPLED:
         return shader
     record = material.get(nodes.PREVIOUS_LINK_PROPERTY)  # while the edit is shown: the remembered link
@@ -161,7 +149,7 @@ def read_principled(material) -> tuple[dict, list[str]]:
     """
     node = find_principled(material)
     if node is None:
-        shader = surface_shader(material)
+        shader = live.surface_shader(material)
         if shader is not None:
             raise ValueError(f"'{material.name}' renders with '{shader.name}', not a Principled BSDF: start from "
                              "a library material or a MERL file instead")
@@ -185,22 +173,6 @@ def read_principled(material) -> tuple[dict, list[str]]:
 
 # ------------------------------------------------------------------------------------------------
 # Starting
-
-
-def wait_for_choice(material, loaded) -> bool:
-    """Called when a space is chosen: if the material renders its own shader, change nothing and say so.
-
-    Returns True when it waits (the caller then starts nothing); False when the material shows the edit
-    already or has no surface shader, where starting from a library material changes nothing of the user's.
-    """
-    props = material.perceptual
-    if props.applied or surface_shader(material) is None:
-        return False
-    with live.writing():
-        props.source = ""
-        props.space_fingerprint, props.space_label = loaded.fingerprint, loaded.space.label
-        props.status = "Choose a start: this material, a library material or a file"
-    return True
 
 
 def _remember(material, record: dict) -> None:
@@ -267,14 +239,9 @@ class APPEARANCE_OT_start_from_material(Operator):
         material = active_material(context)
         return material is not None and material.perceptual.space_kind != 'NONE'
 
-    def execute(self, context):
-        material = active_material(context)
-        try:
-            loaded = session.for_material(material.perceptual)
-            start = start_from_material(material, loaded)
-        except (session.SpaceError, ValueError) as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+    @material_operator(ValueError)  # the material has no Principled BSDF to read
+    def execute(self, context, material, loaded):
+        start = start_from_material(material, loaded)
         self.report({'INFO'}, material.perceptual.status if len(material.perceptual.status) < 200 else start.summary())
         return {'FINISHED'}
 
@@ -299,21 +266,15 @@ class APPEARANCE_OT_start_from_file(Operator):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
-    def execute(self, context):
-        from ..core.errors import CoreError
-
-        material = active_material(context)
+    # The file is checked before the space is loaded: space=False, and the body asks for it.
+    @material_operator(session.SpaceError, CoreError, ValueError, OSError, space=False)
+    def execute(self, context, material, _loaded):
         path = Path(bpy.path.abspath(self.filepath)) if self.filepath else None
         if path is None or not path.is_file():
             self.report({'ERROR'}, f"Material file not found: {self.filepath or '(none given)'}; pick a MERL "
                         ".binary or neural .h5 file")
             return {'CANCELLED'}
-        try:
-            loaded = session.for_material(material.perceptual)
-            status = start_from_file(material, loaded, path)
-        except (session.SpaceError, CoreError, ValueError, OSError) as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        status = start_from_file(material, session.for_material(material.perceptual), path)
         self.report({'INFO'}, status)
         return {'FINISHED'}
 

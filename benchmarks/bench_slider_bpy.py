@@ -87,7 +87,9 @@ def main() -> int:
     props = material.perceptual
     image = nodes.lut_image(props.node_group)
 
-    solve = live.edit = Timed(live.edit)
+    from perceptual_materials.core.edit import state as core_state  # the add-on's EditState solves with its edit
+
+    solve = core_state.edit = Timed(core_state.edit)
     bake = loaded.baker = Timed(loaded.baker)
     texture = live.nodes.ensure_lut_node_group = Timed(nodes.ensure_lut_node_group)
 

@@ -177,8 +177,9 @@ def _():
 @step("slider")
 def _():
     calls = []
-    solve = live.edit
-    live.edit = lambda *a, **k: calls.append(sorted(a[2])) or solve(*a, **k)  # count solves
+    core_state = sys.modules[module_name + ".core.edit.state"]  # the add-on's EditState solves with its edit
+    solve = core_state.edit
+    core_state.edit = lambda *a, **k: calls.append(sorted(a[2])) or solve(*a, **k)  # count solves
     try:
         p = material().perceptual
         before = state()
@@ -191,7 +192,7 @@ def _():
         after = state()
         again = live.flush()  # the write-back of the other sliders scheduled nothing
     finally:
-        live.edit = solve
+        core_state.edit = solve
     return {"before": before, "waiting": waiting, "flushed": flushed, "after": after, "again": again,
             "solves": calls, "pending_after": sorted(live.pending()), "active": p.active_attribute}
 

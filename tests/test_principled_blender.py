@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Perceptual sliders on an ordinary Principled BSDF (addon/principled.py), through the real ``bpy`` wheel.
+"""Perceptual sliders on an ordinary Principled BSDF (addon/principled/), through the real ``bpy`` wheel.
 
 The parameter-space functionals are built here, in the pytest process, from the ``synthetic_space``
 fixture (:func:`core.edit.analytic.build_from_space` on 300 fit cells, ~2 s) and saved to a file
@@ -74,7 +74,7 @@ def execute(**props):
 
 try:
     module_name = bh.install_extension(zip_path, repo_module="pm_principled")
-    principled = sys.modules[module_name + ".addon.principled"]
+    principled = sys.modules[module_name + ".addon.principled.sliders"]  # the slider solve, timed
     ATTRIBUTES = sys.modules[module_name + ".core.perception.ratings"].ATTRIBUTES
     mat = bpy.data.materials.new("PM Principled")  # Blender 5.0: a Principled BSDF wired to the output
     if mat.node_tree is None:  # Blender 4.5 creates materials without a node tree

@@ -1,0 +1,40 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Perceptual sliders that drive an ordinary Principled BSDF, no baking (Serrano et al. 2016, Sec. 7).
+
+A part of the add-on of its own, in the add-on's layout: state on ``Material.perceptual_principled``
+(:mod:`.properties`), the functionals they solve with (:mod:`.space`), the node they drive
+(:mod:`.node`), the slider solve (:mod:`.sliders`), the operators (:mod:`.operators`) and the panels
+(:mod:`.panel`). ``addon/__init__.py`` registers :data:`classes` and attaches the pointer
+(:func:`register_pointer`) as it does the main edit's.
+
+State lives on ``Material.perceptual_principled`` (:class:`.properties.PerceptualPrincipledProperties`):
+the 14 sliders, the Principled parameters they were last solved to (base colour, metallic, roughness,
+specular), the attribute values those parameters are predicted to have, the node being driven and
+the functionals file (:class:`core.edit.analytic.AnalyticFunctionals`).
+
+:class:`.operators.APPEARANCE_OT_principled_enable` finds the material's Principled BSDF (the one feeding
+the active Material Output, else the first; with none, one is added and wired to an unlinked output;
+a surface driven by another shader is an error), reads its current inputs and loads the
+parameter-space functionals: from the given ``.npz``, or from the cache under the extension's user
+folder, or -- built with :func:`core.edit.analytic.build_from_space` from the built-in space -- in a
+background job of :mod:`..session`.
+
+A slider change is solved synchronously in its ``update`` callback: :meth:`PrincipledSpace.edit` on the
+4 parameter features takes a few milliseconds (measured 2-6 ms with the synthetic test space), far
+below a redraw, so no debounce timer is needed (unlike :mod:`..live`, which bakes a BRDF). The solved
+parameters are written to the node's sockets and the other sliders follow the new predictions.
+"""
+
+from .operators import APPEARANCE_OT_principled_disable, APPEARANCE_OT_principled_enable
+from .panel import APPEARANCE_PT_principled, APPEARANCE_PT_principled_material
+from .properties import PerceptualPrincipledProperties, register_pointer, unregister_pointer
+
+classes = (
+    PerceptualPrincipledProperties,
+    APPEARANCE_OT_principled_enable,
+    APPEARANCE_OT_principled_disable,
+    APPEARANCE_PT_principled,
+    APPEARANCE_PT_principled_material,
+)
+
+__all__ = ("classes", "register_pointer", "unregister_pointer")

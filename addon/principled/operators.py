@@ -1,0 +1,95 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Operators of the Principled sliders: enable (find or add the node, load or fit the functionals), disable."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import bpy
+from bpy.props import StringProperty
+from bpy.types import Operator
+
+from .. import session
+from ..prologue import material_operator
+from ..properties import active_material
+from .node import ensure_principled, find_principled
+from .sliders import bind
+from .space import cache_path, load_functionals
+
+
+class APPEARANCE_OT_principled_enable(Operator):
+    """Drive this material's Principled BSDF with perceptual sliders (no baking). Reads the node's \
+current values; the functionals come from a file or are fitted once to the built-in space"""
+
+    bl_idname = "appearance.principled_enable"
+    bl_label = "Perceptual Principled Sliders"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: StringProperty(name="Functionals File", subtype='FILE_PATH', options={'SKIP_SAVE'},
+                             description="Use this .npz instead of the functionals of the built-in space")
+
+    @classmethod
+    def poll(cls, context):
+        return active_material(context) is not None
+
+    @material_operator(session.SpaceError, ValueError, space=False)
+    def execute(self, context, material, _loaded):
+        path = bpy.path.abspath(self.filepath) if self.filepath else str(cache_path())
+        if self.filepath:
+            load_functionals(path)  # before the node is touched: a missing file changes nothing
+        node, added = ensure_principled(material)  # ValueError: the surface is another shader
+        if self.filepath or os.path.isfile(path):
+            bind(material, node, path)
+            self.report({'INFO'}, f"Perceptual sliders drive '{node.name}'" + (" (added)" if added else ""))
+            return {'FINISHED'}
+        _build_in_background(material.name_full, node.name, Path(path))
+        self.report({'INFO'}, "Fitting the Principled functionals to the built-in space in the background")
+        return {'FINISHED'}
+
+
+def _build_in_background(material_name: str, node_name: str, path: Path) -> None:
+    builtin = session.builtin_space_path()
+
+    def work(job):
+        from ...core.edit.analytic import build_from_space
+
+        loaded = session.cached(builtin)
+        if loaded is None:
+            from ...core.space.build import load_or_build_default
+
+            job.report("loading the built-in space" if builtin.is_file()
+                       else "building the built-in space (about a minute, only once)")
+            loaded = session.add(load_or_build_default(builtin.parent, log=job.log), builtin)
+        job.report("fitting the Principled BSDF to the space's library")
+        result = build_from_space(loaded.space, log=job.log)
+        result.save(path)
+        return path
+
+    def on_done(job):
+        material = bpy.data.materials.get(material_name)
+        if job.result is None or material is None or material.node_tree is None:
+            return
+        node = material.node_tree.nodes.get(node_name) or find_principled(material)
+        if node is not None:
+            bind(material, node, job.result)
+            bpy.ops.ed.undo_push(message="Perceptual Principled Sliders")
+
+    session.start("principled", "Principled functionals", work, on_done)
+
+
+class APPEARANCE_OT_principled_disable(Operator):
+    """Stop driving the Principled BSDF (its current values stay)"""
+
+    bl_idname = "appearance.principled_disable"
+    bl_label = "Disable"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        material = active_material(context)
+        return material is not None and material.perceptual_principled.enabled
+
+    def execute(self, context):
+        active_material(context).perceptual_principled.enabled = False
+        return {'FINISHED'}
