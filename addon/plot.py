@@ -27,7 +27,7 @@ from . import guard, stored
 SIZE = 64
 _DELAY_S = 0.15
 _MARGIN = 0.06  # of the hull's extent, on each side
-#: Most path points drawn (the newest); the material keeps no more than this (properties.PATH_LENGTH).
+#: Most path points drawn (the newest); the material keeps no more than this (stored.PATH_LENGTH).
 PATH_POINTS = 64
 #: Colour ramp stops (viridis: purple, blue, teal, green, yellow) as display (sRGB) values: a preview
 #: image stores display bytes, with no colour management between it and the screen.
@@ -263,13 +263,11 @@ def update(material, space) -> bool:
     """Draw the material's plot now from its stored state; False when the state has no point yet."""
     if _previews is None:
         return False
-    from .live import check_stored  # a cycle plot -> live -> plot, until the check moves to .stored
-
     props = material.perceptual
     attribute = props.active_attribute
     if attribute not in space.attributes:
         attribute = space.attributes[0]
-    check_stored(props)  # raises StoredStateError (a ValueError) when the stored Lab is damaged
+    stored.check_stored(props)  # raises StoredStateError (a ValueError) when the stored Lab is damaged
     n = space.n_components
     lab = stored.stored_lab(props, n)
     path = None

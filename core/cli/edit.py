@@ -41,7 +41,7 @@ def cmd_edit(args) -> int:
     """``edit``: a library material or a file edited by attribute targets and colour; exit code."""
     from ..brdf import merl
     from ..space.control import ControlSpace, coordinates
-    from ..edit.state import edit, reconstruct
+    from ..edit.state import EditState, reconstruct
 
     _check_colour_options(args)
     targets = _parse_assignments(args.set, "--set", low=0.0, high=1.0, meaning=" (the sliders' scale)")
@@ -70,8 +70,10 @@ def cmd_edit(args) -> int:
         raise CliError(f"unknown attribute(s) {', '.join(unknown)}; known: {', '.join(space.attributes)}")
     lab = space.basis.to_lab(coefficients)
     try:
-        outcome = edit(space, lab, targets, hold, args.hue, args.saturation, slide=not args.no_slide,
-                       lightness=args.lightness)
+        state = EditState(space, lab, source, hold=hold, slide=not args.no_slide)
+        state.set_colour(args.hue, args.saturation, args.lightness)
+        state.set_attributes(targets)
+        outcome = state.outcome()
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     report = {
@@ -89,8 +91,7 @@ def cmd_edit(args) -> int:
     }
     if args.lightness != 1.0:
         # Lightness moves L after the solve, so the attributes it leaves differ from the solve's.
-        values = space.attribute_values(coordinates(outcome.uncoloured))
-        report["after_solve"] = dict(zip(space.attributes, values.tolist()))
+        report["after_solve"] = state.attributes(coloured=False)
     if args.export:
         table, measured = reconstruct(space, outcome.lab)
         merl.write_binary(args.export, table, measured)
