@@ -78,6 +78,7 @@ except Exception:
 @step("loaded")
 def _():
     returned = bpy.ops.appearance.load_space(filepath=space_path)
+    unstarted = draw()  # a space chosen, no material to start from yet: nothing stored
     bpy.ops.appearance.choose_source(source="m03")
     loaded = session.cached(session.space_file(props))
     enum = {}
@@ -87,8 +88,8 @@ def _():
             enum[key] = [props.active_attribute, props.get("active_attribute")]
         except TypeError as exc:
             enum[key] = str(exc)[:300]
-    return {"returned": sorted(returned), "attributes": list(loaded.space.attributes), "draw": draw(),
-            "enum": enum}
+    return {"returned": sorted(returned), "attributes": list(loaded.space.attributes), "unstarted": unstarted,
+            "draw": draw(), "enum": enum}
 
 
 @step("stored")
@@ -116,7 +117,13 @@ def _():
     out["targeted_after"] = stored.is_targeted(props, "wet")
     stored.clear_targeted(props)
     out["cleared"] = stored.is_targeted(props, "wet")
-    live.flush(with_plot=False)
+    n = session.cached(session.space_file(props)).space.n_components
+    lab_before = stored.stored_lab(props, n)
+    live.flush(with_plot=False)  # the debounced solve, as the timer runs it
+    out.update({"lab_moved": float(np.abs(stored.stored_lab(props, n) - lab_before).max()),
+                "solve_status": props.status, "pending_after": sorted(live.pending()),
+                "value_solved": [stored.slider_value(props, "wet"), stored.solved_value(props, "wet")],
+                "targeted_solved": stored.is_targeted(props, "wet")})
     drawn = plot.flush()
     image = plot.preview(mat)
     pixels = np.empty(plot.SIZE * plot.SIZE * 4, dtype=np.float32)
@@ -176,16 +183,18 @@ def steps(result, name):
 def test_a_space_of_three_attributes_gets_three_sliders_under_its_headings(study):
     loaded = steps(study, "loaded")
     assert loaded["returned"] == ["FINISHED"] and loaded["attributes"] == ["warm", "wet", "dusty"]
-    # Before the values are stored the panel lists the three by their labels, greyed out; no paper slider.
-    before = loaded["draw"]
+    # Before a start is chosen the panel lists the three by their labels, greyed out; no paper slider.
+    before = loaded["unstarted"]
     assert before["sliders"] == [] and before["disabled"] == 3
     assert before["labels"] == ["Feel", "WAR", "Wet-looking", "Surface", "Dusty-looking"]
     assert not {"glossy", "metallic", "plastic"} & set(before["all_props"])
-    after = steps(study, "stored")["draw"]
-    assert [s[1:] for s in after["sliders"]] == [["value", "WAR"], ["value", "Wet-looking"], ["value", "Dusty-looking"]]
-    assert [s[0] for s in after["sliders"]] == ["<PerceptualSlider 'warm'>", "<PerceptualSlider 'wet'>",
-                                                "<PerceptualSlider 'dusty'>"]
-    assert after["labels"] == ["Feel", "Surface"] and after["disabled"] == 0
+    # Choosing the start stores its three values (the live edit's write), and they are sliders from then on.
+    for after in (loaded["draw"], steps(study, "stored")["draw"]):
+        assert [s[1:] for s in after["sliders"]] == [["value", "WAR"], ["value", "Wet-looking"],
+                                                     ["value", "Dusty-looking"]]
+        assert [s[0] for s in after["sliders"]] == ["<PerceptualSlider 'warm'>", "<PerceptualSlider 'wet'>",
+                                                    "<PerceptualSlider 'dusty'>"]
+        assert after["labels"] == ["Feel", "Surface"] and after["disabled"] == 0
 
 
 def test_the_plotted_attribute_is_one_of_the_space_vocabulary(study):
@@ -194,11 +203,15 @@ def test_the_plotted_attribute_is_one_of_the_space_vocabulary(study):
     assert isinstance(enum["glossy"], str) and "glossy" in enum["glossy"]  # not an attribute of this space
 
 
-def test_moving_a_study_slider_schedules_the_edit_and_plots_that_attribute(study):
+def test_moving_a_study_slider_solves_the_edit_and_plots_that_attribute(study):
     m = steps(study, "moved")
     assert m["pending"] == ["PM Study"] and m["active"] == "wet" and m["status"] == ""
     assert m["value"] == pytest.approx(0.9) and not m["targeted"]
     assert m["targeted_after"] and not m["cleared"]
+    # The flush solves it, from the start, with the study's slider as the target it keeps.
+    assert m["lab_moved"] > 1e-4 and m["pending_after"] == [] and m["targeted_solved"]
+    assert m["solve_status"].startswith(("target reached", "not reached")), m["solve_status"]
+    assert m["value_solved"][0] == pytest.approx(m["value_solved"][1])
     assert m["plot_drawn"] == 1 and m["plot_finite"] and m["plot_spread"] > 0.01
     assert "slice plot" not in m["status_after"]
 
@@ -206,7 +219,8 @@ def test_moving_a_study_slider_schedules_the_edit_and_plots_that_attribute(study
 def test_study_sliders_are_saved_in_the_blend_file(study):
     r = steps(study, "reopen")
     assert r["items"] == ["warm", "wet", "dusty"]
-    assert r["after"] == pytest.approx(r["before"]) and r["after"]["wet"] == pytest.approx(0.9)
+    solved = steps(study, "moved")["value_solved"][0]  # the slider shows what the solve reached
+    assert r["after"] == pytest.approx(r["before"]) and r["after"]["wet"] == pytest.approx(solved)
 
 
 def test_a_space_of_three_components_uses_the_first_values_of_the_vectors(study):
