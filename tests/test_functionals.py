@@ -13,12 +13,15 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
+from scipy.spatial.distance import cdist
+from scipy.special import softmax
 from sklearn.model_selection import KFold, cross_val_score
 
 from core.perception.functionals import (
     DEFAULT_N_CENTERS,
     AttributeFunctionals,
     RBFFunctional,
+    StackedFunctionals,
     cv_mse_grid,
     nested_cv_mse,
     select_hyperparameters,
@@ -91,6 +94,17 @@ def test_gradient_matches_finite_differences(data, normalize, beta):
     numeric = _central_difference(model.predict, X_test)
     analytic = model.gradient(X_test)
     assert np.allclose(analytic, numeric, rtol=1e-5, atol=1e-7 * max(1.0, np.abs(numeric).max()))
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_prediction_is_the_networks_formula(data, normalize):
+    # phi(x) = sum_i w_i h_i(x) + b, with h = exp(-beta d^2) or its softmax, written out independently.
+    X, y = data
+    model = RBFFunctional(n_centers=9, beta=2.0, ridge=1e-2, normalize=normalize).fit(X, y)
+    X_test = np.random.default_rng(4).uniform(-1.5, 1.5, size=(40, D))
+    logits = -model.beta * cdist(X_test, model.centers_, "sqeuclidean")
+    H = softmax(logits, axis=1) if normalize else np.exp(logits)
+    np.testing.assert_allclose(model.predict(X_test), H @ model.weights_ + model.intercept_, rtol=1e-12, atol=1e-14)
 
 
 def test_gradient_is_vectorised(data):
@@ -334,6 +348,35 @@ def test_normalisation_range_and_its_gradient(two_attributes):
         model.set_range([0.0], [1.0])
     with pytest.raises(ValueError, match="hi > lo"):
         model.set_range([0.0, 1.0], [1.0, 1.0])
+
+
+def test_stacked_evaluator_matches_each_network_in_batches_points_and_subsets(data):
+    # Mixed plain and normalised networks with different numbers of centres (padding), a batch larger
+    # than one evaluation block, single points and a subset of rows: all the same numbers as the
+    # networks one by one, on the normalised scale.
+    X, y = data
+    model = AttributeFunctionals(n_centers=(6,), betas=(1.0,), ridges=(1e-2,)).fit(
+        X, np.stack([y, 1.0 - y, 0.5 * y], axis=1), ["p", "q", "r"])
+    model.models_[1] = RBFFunctional(n_centers=11, beta=0.7, ridge=1e-2, normalize=False).fit(X, 1.0 - y)
+    model.set_range(np.array([0.1, -0.2, 0.0]), np.array([0.9, 1.1, 0.5]))
+    scale = 1.0 / (model.hi_ - model.lo_)
+    points = np.random.default_rng(5).uniform(-1.2, 1.2, size=(2500, D))
+    values, jacobians = StackedFunctionals(model).evaluate(points)
+    for k, network in enumerate(model.models_):
+        np.testing.assert_allclose(values[:, k], (network.predict(points) - model.lo_[k]) * scale[k], rtol=1e-12,
+                                   atol=1e-14)
+        np.testing.assert_allclose(jacobians[:, k], network.gradient(points) * scale[k], rtol=1e-12, atol=1e-14)
+    stacked = StackedFunctionals(model)
+    for i in (0, 1234, 2499):
+        one, jac = stacked.values_and_jacobian(points[i])
+        np.testing.assert_allclose(one, values[i], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(jac, jacobians[i], rtol=1e-12, atol=1e-14)
+        sub, sub_jac = stacked.values_and_jacobian(points[i], rows=np.array([2, 1]))
+        np.testing.assert_allclose(sub, values[i, [2, 1]], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(sub_jac, jacobians[i, [2, 1]], rtol=1e-12, atol=1e-14)
+    assert stacked.subset([1]).attributes == ("q",) and stacked.index("r") == 2
+    with pytest.raises(KeyError, match="unknown attribute"):
+        stacked.index("s")
 
 
 def test_attribute_functionals_round_trip_through_npz(two_attributes, tmp_path: Path):

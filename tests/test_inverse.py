@@ -5,7 +5,8 @@ import pytest
 
 from core.perception.functionals import AttributeFunctionals, RBFFunctional
 from core.space.hull import Hull
-from core.edit.inverse import StackedFunctionals, _DampedGaussNewton, _step_in_hull, objective, solve, solve_slsqp
+from core.perception.functionals import StackedFunctionals
+from core.edit.inverse import _DampedGaussNewton, _step_in_hull, objective, solve, solve_slsqp
 
 
 @pytest.fixture(scope="module")

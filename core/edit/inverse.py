@@ -23,85 +23,13 @@ from typing import Mapping
 import numpy as np
 from scipy.optimize import minimize, nnls
 
-from ..perception.functionals import AttributeFunctionals
+from ..perception.functionals import StackedFunctionals
 from ..space.hull import Hull
 
 
 # Weight of ||x - x0||^2: small against a target miss of 0.01 (1e-4), so targets win, but enough to
 # pick the nearest of the many coordinates that reach a target and to keep every step well-posed.
 PROXIMITY = 1e-4
-
-
-class StackedFunctionals:
-    """All attribute functionals evaluated together, normalised, for one point at a time.
-
-    Built from a fitted :class:`AttributeFunctionals`; the scikit-learn estimators validate their input
-    on every call, which dominates the cost of a 5-D solve, so this evaluates the same networks with
-    one vectorised expression. ``values_and_jacobian(x)`` returns (n_attr,) and (n_attr, d).
-    """
-
-    def __init__(self, functionals: AttributeFunctionals):
-        arrays = functionals.to_arrays()
-        self.attributes = tuple(functionals.attributes_)
-        weights = arrays["weights"]
-        centers = np.nan_to_num(arrays["centers"])  # (m, k, d); NaN rows pad attributes with fewer centres
-        normalize = arrays["normalize"].astype(np.float64)[:, None]
-        scale = 1.0 / (arrays["hi"] - arrays["lo"])
-        self._centers = centers
-        self._sq_norms = np.einsum("mkd,mkd->mk", centers, centers)
-        self._valid = (~np.isnan(weights)).astype(np.float64)
-        self._weights = np.nan_to_num(weights)
-        self._beta = arrays["beta"][:, None]
-        self._normalized = normalize  # 1.0 for normalised activations, 0.0 for plain Gaussians
-        self._offset = arrays["intercept"] - arrays["lo"]
-        self._scale = scale
-        self._gradient_scale = 2.0 * arrays["beta"][:, None] * scale[:, None]
-        self.all_normalized = bool(normalize.all())
-
-    def subset(self, rows) -> "StackedFunctionals":
-        """The same evaluator restricted to the attributes ``rows`` (indices), sliced once."""
-        sub = object.__new__(StackedFunctionals)
-        sub.attributes = tuple(self.attributes[i] for i in rows)
-        for name, value in vars(self).items():
-            if name.startswith("_"):
-                setattr(sub, name, value[rows])
-        sub.all_normalized = bool(sub._normalized.all())
-        return sub
-
-    def index(self, attribute: str) -> int:
-        try:
-            return self.attributes.index(attribute)
-        except ValueError:
-            raise KeyError(f"unknown attribute {attribute!r}; known: {', '.join(self.attributes)}") from None
-
-    def values_and_jacobian(self, x: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised attribute values (m,) and their gradients (m, d) at one point ``x`` (d,).
-
-        ``rows`` (indices into :attr:`attributes`) restricts the work to those attributes.
-        """
-        if rows is not None:
-            return self.subset(rows).values_and_jacobian(x)
-        centers, normalized, weights = self._centers, self._normalized, self._weights
-        m, k, d = centers.shape
-        # -beta ||x - c||^2 + beta ||x||^2, expanded so the centres enter through one matrix-vector
-        # product; the beta ||x||^2 is the same for every centre of a row.
-        logits = self._beta * (2.0 * (centers.reshape(-1, d) @ x).reshape(m, k) - self._sq_norms)
-        if self.all_normalized:  # the authors' networks: the row's constant cancels in h
-            # Subtracting each row's maximum keeps it finite far from every centre.
-            g = np.exp(logits - logits.max(axis=1, keepdims=True)) * self._valid
-            h = g / g.sum(axis=1, keepdims=True)
-            s = np.einsum("mk,mk->m", h, weights)
-            # Gradient 2 beta sum_i (w_i - s) h_i c_i.
-            gradient = np.einsum("mk,mkd->md", h * (weights - s[:, None]), centers)
-        else:
-            logits -= np.where(normalized, logits.max(axis=1, keepdims=True), self._beta * (x @ x))
-            g = np.exp(logits) * self._valid
-            h = g / (normalized * g.sum(axis=1, keepdims=True) + (1.0 - normalized))
-            s = np.einsum("mk,mk->m", h, weights)
-            # Normalised rows as above; plain ones 2 beta (sum_i w_i g_i c_i - s x).
-            gradient = np.einsum("mk,mkd->md", h * (weights - normalized * s[:, None]), centers)
-            gradient -= ((1.0 - normalized) * s[:, None]) * x
-        return (s + self._offset) * self._scale, self._gradient_scale * gradient
 
 
 @dataclass(frozen=True)

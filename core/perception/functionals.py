@@ -24,7 +24,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
-from scipy.special import softmax
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.cluster import KMeans
 from sklearn.exceptions import NotFittedError
@@ -38,6 +37,7 @@ __all__ = [
     "DEFAULT_RIDGES",
     "AttributeFunctionals",
     "RBFFunctional",
+    "StackedFunctionals",
     "cv_mse_grid",
     "nested_cv_mse",
     "select_hyperparameters",
@@ -57,6 +57,7 @@ DEFAULT_RIDGES = (1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0)
 DEFAULT_N_CENTERS = (10, 15, 20, 30)
 
 _KMEANS_N_INIT = 10  # fixed (not "auto") so results do not change with the scikit-learn version
+_CHUNK = 1024  # points per block of StackedFunctionals.evaluate: 5 x 14 x 30 doubles each, a 17 MB temporary
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -109,11 +110,44 @@ def _kmeans_centers(X: np.ndarray, n_centers: int, random_state) -> np.ndarray:
 
 
 def _activations(X: np.ndarray, centers: np.ndarray, beta: float, normalize: bool) -> np.ndarray:
-    """Hidden-layer outputs h (n, n_centers) at points X (n, d): Gaussians, or their normalised form."""
-    d2 = np.sum((X[:, None, :] - centers[None, :, :]) ** 2, axis=-1)
-    # softmax subtracts the row maximum first, so the normalised form stays finite even where every
-    # Gaussian underflows (far from all centres with a large beta).
-    return softmax(-beta * d2, axis=1) if normalize else np.exp(-beta * d2)
+    """Hidden-layer outputs h (n, n_centers) at points X (n, d) of one network: Gaussians, or their normalised form."""
+    return _stacked_activations(X, centers.T[:, None, :], np.array([[beta]]), bool(normalize))[:, 0]
+
+
+def _stacked_activations(X: np.ndarray, centers_t: np.ndarray, beta: np.ndarray, normalized: bool | np.ndarray,
+                         valid: np.ndarray | None = None) -> np.ndarray:
+    """Hidden-layer outputs h (n, m, k) of m networks at points X (n, d): the fit's and every evaluation's.
+
+    ``centers_t`` (d, m, k): the centres coordinate-major. ``beta`` (m, 1). ``normalized``: normalised
+    activations ``softmax(-beta d^2)`` (True) or plain Gaussians ``exp(-beta d^2)`` (False) for every
+    row, or an (m, 1) bool array choosing row by row. ``valid`` (m, k) masks the padding of networks
+    with fewer than k centres: their activations are 0.
+    """
+    # ||x - c||^2 summed over the leading axis, coordinate after coordinate: the same sums as
+    # np.sum(... ** 2, axis=-1) (fewer than 8 terms add in order), without its slow reduction over
+    # a short last axis.
+    diff = X.T[:, :, None, None] - centers_t[:, None]  # (d, n, m, k)
+    diff *= diff
+    z = diff.sum(axis=0)
+    if valid is not None:
+        z[:, ~valid] = np.inf
+    z *= -beta  # -beta ||x - c||^2, (n, m, k)
+    if normalized is True:
+        # scipy.special.softmax's expression. Subtracting the row maximum first keeps the normalised
+        # form finite even where every Gaussian underflows (far from all centres with a large beta).
+        g = np.exp(z - z.max(axis=2, keepdims=True))
+        return g / g.sum(axis=2, keepdims=True)
+    if normalized is False:
+        return np.exp(z)
+    g = np.exp(z - np.where(normalized, z.max(axis=2, keepdims=True), 0.0))
+    return g / np.where(normalized, g.sum(axis=2, keepdims=True), 1.0)
+
+
+def _uniform(flags: bool | np.ndarray) -> bool | np.ndarray:
+    """``normalized`` flags (m, 1) as one bool when every row agrees (the fast paths), else as they are."""
+    if isinstance(flags, bool) or not (flags.all() or not flags.any()):
+        return flags
+    return bool(flags.all())
 
 
 def _solve(H: np.ndarray, Y: np.ndarray, ridge: float, bias: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -134,6 +168,120 @@ def _solve(H: np.ndarray, Y: np.ndarray, ridge: float, bias: bool) -> tuple[np.n
     b = y_mean - h_mean @ W if bias else np.zeros(Y.shape[1])
     return W, b
 
+
+# ---------------------------------------------------------------------------------------------------------------
+# Evaluation: every functional's value and gradient, one implementation for one network or many
+
+
+class StackedFunctionals:
+    """RBF networks evaluated together, with their gradients, in one vectorised expression.
+
+    The one evaluator of the fitted networks: :class:`RBFFunctional` and :class:`AttributeFunctionals`
+    predict through it, and the inverse solve calls it at one point at a time (the scikit-learn
+    estimators validate their input on every call, which would dominate the cost of a 5-D solve).
+    ``StackedFunctionals(functionals)`` stacks a fitted :class:`AttributeFunctionals` on the editor's
+    normalised scale ``(phi - lo) / (hi - lo)``; ``normalised=False`` gives the raw scores.
+    Inputs are control-space points (d,) or (n, d), as the functionals were fitted on.
+    """
+
+    def __init__(self, functionals: AttributeFunctionals, normalised: bool = True):
+        functionals._check_fitted()
+        m = len(functionals.attributes_)
+        lo, hi = (functionals.lo_, functionals.hi_) if normalised else (np.zeros(m), np.ones(m))
+        self._stack(functionals.models_, functionals.attributes_, lo, hi)
+
+    @classmethod
+    def _of(cls, models: Sequence[RBFFunctional], attributes: Sequence[str], lo: np.ndarray,
+            hi: np.ndarray) -> StackedFunctionals:
+        stacked = object.__new__(cls)
+        stacked._stack(models, attributes, lo, hi)
+        return stacked
+
+    def _stack(self, models, attributes, lo, hi) -> None:
+        m, d = len(models), models[0].centers_.shape[1]
+        k_max = max(model.centers_.shape[0] for model in models)
+        # Attributes with fewer centres than the widest are padded with centres of no weight that
+        # _valid masks out of the activations.
+        centers, weights = np.zeros((m, k_max, d)), np.zeros((m, k_max))
+        valid = np.zeros((m, k_max), dtype=bool)
+        for i, model in enumerate(models):
+            k = model.centers_.shape[0]
+            centers[i, :k], weights[i, :k], valid[i, :k] = model.centers_, model.weights_, True
+        beta = np.array([float(model.beta) for model in models])
+        scale = 1.0 / (np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64))
+        self.attributes = tuple(attributes)
+        self._centers = centers
+        self._centers_t = np.ascontiguousarray(np.moveaxis(centers, -1, 0))  # (d, m, k), for the distances
+        self._valid = None if valid.all() else valid  # None: no padding to mask
+        self._weights = weights
+        self._beta = beta[:, None]
+        self._normalized = _uniform(np.array([bool(model.normalize) for model in models])[:, None])
+        self._offset = np.array([model.intercept_ for model in models]) - lo
+        self._scale = scale
+        self._gradient_scale = 2.0 * beta[:, None] * scale[:, None]
+
+    def subset(self, rows) -> StackedFunctionals:
+        """The same evaluator restricted to the attributes ``rows`` (indices), sliced once."""
+        sub = object.__new__(StackedFunctionals)
+        sub.attributes = tuple(self.attributes[i] for i in rows)
+        for name, value in vars(self).items():
+            if name.startswith("_"):
+                setattr(sub, name, value[:, rows] if name == "_centers_t" else value[rows]
+                        if isinstance(value, np.ndarray) else value)
+        sub._normalized = _uniform(sub._normalized)
+        return sub
+
+    def index(self, attribute: str) -> int:
+        """The row of one attribute, by name."""
+        try:
+            return self.attributes.index(attribute)
+        except ValueError:
+            raise KeyError(f"unknown attribute {attribute!r}; known: {', '.join(self.attributes)}") from None
+
+    def values_and_jacobian(self, x: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Attribute values (m,) and their gradients (m, d) at one point ``x`` (d,).
+
+        ``rows`` (indices into :attr:`attributes`) restricts the work to those attributes.
+        """
+        if rows is not None:
+            return self.subset(rows).values_and_jacobian(x)
+        values, jacobian = self.evaluate(x[None, :])
+        return values[0], jacobian[0]
+
+    def evaluate(self, X: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Attribute values (n, m) at points ``X`` (n, d), and their gradients (n, m, d) (None without ``jacobian``).
+
+        The inputs are not validated here: the estimators' ``predict`` do that at the boundary.
+        """
+        if X.shape[0] > _CHUNK:  # bounds the (n, m, k) temporaries of a large batch
+            parts = [self._evaluate(X[i : i + _CHUNK], jacobian) for i in range(0, X.shape[0], _CHUNK)]
+            values, jacobians = zip(*parts)
+            return np.concatenate(values), np.concatenate(jacobians) if jacobian else None
+        return self._evaluate(X, jacobian)
+
+    def _evaluate(self, X: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        h = _stacked_activations(X, self._centers_t, self._beta, self._normalized, self._valid)  # (n, m, k)
+        # sum_i w_i h_i (n, m), without the intercept. A matrix product per row, as the fit's own
+        # residuals are computed (H @ W): with ill-conditioned weights (no ridge) the order of the sum
+        # matters, and this one gives the cross-validation's numbers.
+        s = np.matmul(h.transpose(1, 0, 2), self._weights[:, :, None])[:, :, 0].T
+        values = (s + self._offset) * self._scale
+        if not jacobian:
+            return values, None
+        # Plain rows: d g_i / dx = -2 beta (x - c_i) g_i, so d phi / dx = 2 beta (sum_i w_i g_i c_i - s x).
+        # Normalised rows (h = softmax(-beta d^2)): d h_i / dx = 2 beta h_i (c_i - cbar) with
+        # cbar = sum_j h_j c_j, so d phi / dx = 2 beta sum_i (w_i - s) h_i c_i.
+        normalized = self._normalized
+        if normalized is True:
+            coefficients = h * (self._weights - s[:, :, None])
+        elif normalized is False:
+            coefficients = h * self._weights
+        else:
+            coefficients = h * (self._weights - normalized * s[:, :, None])
+        gradient = np.matmul(coefficients.transpose(1, 0, 2), self._centers).transpose(1, 0, 2)
+        if normalized is not True:
+            gradient -= (s[:, :, None] if normalized is False else ~normalized * s[:, :, None]) * X[:, None, :]
+        return values, self._gradient_scale * gradient
 
 # ---------------------------------------------------------------------------------------------------------------
 # One attribute
@@ -193,24 +341,20 @@ class RBFFunctional(RegressorMixin, BaseEstimator):
         """Attribute strength phi(x) (n,) at points ``X`` (n, d); unitless, ~[0, 1] inside the data."""
         check_is_fitted(self, "weights_")
         X = _check_X(X, n_features=self.n_features_in_)
-        return _activations(X, self.centers_, self.beta, self.normalize) @ self.weights_ + self.intercept_
+        return self._stacked().evaluate(X, jacobian=False)[0][:, 0]
 
     def gradient(self, X) -> np.ndarray:
         """Analytic gradient d phi / d x (n, d) at points ``X`` (n, d), in score units per input unit.
 
-        Plain: d g_i / dx = -2 beta (x - c_i) g_i.  Normalised (h = softmax(-beta d^2)):
-        d h_i / dx = 2 beta h_i (c_i - cbar) with cbar = sum_j h_j c_j, so
-        d phi / dx = 2 beta sum_i w_i h_i (c_i - cbar).
+        Computed by the shared evaluator, :class:`StackedFunctionals`, whose comments give the formulas.
         """
         check_is_fitted(self, "weights_")
         X = _check_X(X, n_features=self.n_features_in_)
-        H = _activations(X, self.centers_, self.beta, self.normalize)  # (n, k)
-        wh = H * self.weights_  # (n, k)
-        if self.normalize:
-            cbar = H @ self.centers_  # (n, d)
-            return 2.0 * self.beta * (wh @ self.centers_ - wh.sum(axis=1, keepdims=True) * cbar)
-        # -2 beta sum_i w_i g_i (x - c_i)
-        return -2.0 * self.beta * (wh.sum(axis=1, keepdims=True) * X - wh @ self.centers_)
+        return self._stacked().evaluate(X)[1][:, 0]
+
+    def _stacked(self) -> StackedFunctionals:
+        """This network alone in the shared evaluator, on the raw scale."""
+        return StackedFunctionals._of([self], ("phi",), np.zeros(1), np.ones(1))
 
     def to_arrays(self) -> dict:
         """Parameters and learned state as plain numpy arrays and Python scalars (for a pickle-free .npz)."""
@@ -420,15 +564,16 @@ class AttributeFunctionals:
 
     def predict(self, X) -> np.ndarray:
         """Raw attribute strengths (n, n_attr) at points ``X`` (n, d), columns in ``attributes_`` order."""
-        self._check_fitted()
-        X = _check_X(X, n_features=self.n_features_in_)
-        return np.stack([m.predict(X) for m in self.models_], axis=1)
+        return self._evaluate(X, normalised=False, jacobian=False)[0]
 
     def gradient(self, X) -> np.ndarray:
         """Gradients d phi_k / d x (n, n_attr, d) of the raw functionals at points ``X`` (n, d)."""
+        return self._evaluate(X, normalised=False, jacobian=True)[1]
+
+    def _evaluate(self, X, normalised: bool, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         self._check_fitted()
         X = _check_X(X, n_features=self.n_features_in_)
-        return np.stack([m.gradient(X) for m in self.models_], axis=1)
+        return StackedFunctionals(self, normalised=normalised).evaluate(X, jacobian=jacobian)
 
     def set_range(self, lo, hi) -> AttributeFunctionals:
         """Store each functional's minimum ``lo`` and maximum ``hi`` over the hull (each (n_attr,)); return self.
@@ -448,11 +593,11 @@ class AttributeFunctionals:
 
     def predict_normalised(self, X) -> np.ndarray:
         """Attribute strengths rescaled by the stored range, (n, n_attr): 0 at ``lo``, 1 at ``hi``."""
-        return (self.predict(X) - self.lo_) / (self.hi_ - self.lo_)
+        return self._evaluate(X, normalised=True, jacobian=False)[0]
 
     def gradient_normalised(self, X) -> np.ndarray:
         """Gradients (n, n_attr, d) of :meth:`predict_normalised`: the raw ones divided by ``hi - lo``."""
-        return self.gradient(X) / (self.hi_ - self.lo_)[None, :, None]
+        return self._evaluate(X, normalised=True, jacobian=True)[1]
 
     def to_arrays(self) -> dict:
         """Everything as plain numpy arrays and scalars (for a pickle-free .npz).

@@ -21,7 +21,7 @@ import numpy as np
 from ..artifact import ArtifactError, load_npz, one_line, save_npz
 from ..perception.functionals import AttributeFunctionals
 from .hull import Hull, gibbs_sample
-from ..edit.inverse import StackedFunctionals
+from ..perception.functionals import StackedFunctionals
 from .pca import PCSpace
 
 KIND = "control-space"
