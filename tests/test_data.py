@@ -21,7 +21,9 @@ from pathlib import Path
 import pytest
 
 from core.upstream import store as data
-from core.artifact import ArtifactError
+from core.artifact import ArtifactError, sha256_file
+from core.upstream import layout
+from core.upstream.layout import Upstream
 from core.upstream.store import DataNotFoundError, DownloadCancelled, DownloadError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -302,8 +304,8 @@ def test_altered_cached_file_of_the_same_size_is_found(fake, tmp_path):
 def test_verified_cache_is_checked_by_stat_and_rehashes_only_what_changed(fake, tmp_path, monkeypatch):
     cache = _cached(fake, tmp_path)
     hashed = []
-    real = data._sha256
-    monkeypatch.setattr(data, "_sha256", lambda path: hashed.append(Path(path).name) or real(path))
+    real = data.sha256_file
+    monkeypatch.setattr(data, "sha256_file", lambda path: hashed.append(Path(path).name) or real(path))
     assert data.resolve_data_dir(("serrano2016",), cache_dir=cache, manifest=fake.manifest) == cache
     assert hashed == []  # the stamp stands for the hashes
     path = cache / "serrano2016" / "attributes.txt"
@@ -623,3 +625,32 @@ def test_real_upstream_matches_committed_manifest():
     tool = _manifest_tool()
     assert tool.build_manifest(Path(root)) == data.load_manifest()
     assert data.resolve_data_dir(data.DATASETS) == Path(root).expanduser()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The layout: one object names every place
+
+
+def test_upstream_names_the_places_the_committed_manifest_lists(tmp_path):
+    manifest = data.load_manifest()
+    assert tuple(manifest["datasets"]) == layout.DATASETS == data.DATASETS
+    up = Upstream(str(tmp_path))
+    assert up.root == tmp_path and up.dataset_dirs() == [up.nbrdf_dir, up.serrano_dir]
+    assert up.nbrdf_dir.parent == up.serrano_dir.parent == tmp_path
+
+    def listed(dataset, folder, suffix):
+        return [rel for rel in manifest["datasets"][dataset]["files"]
+                if (up.dataset_dir(dataset) / rel).parent == folder and rel.endswith(suffix)]
+
+    assert len(listed(layout.NBRDF, up.nbrdf_dir, ".h5")) == 100  # the MERL networks
+    assert len(listed(layout.SERRANO, up.surveys_dir, ".json")) > 100  # the raw surveys
+    assert len(listed(layout.SERRANO, up.published_dir, ".mat")) == 400  # 94 MERL + 306 synthesized stimuli
+
+
+def test_sha256_file_is_the_digest_of_the_bytes(tmp_path):
+    path = tmp_path / "blob"
+    payload = os.urandom(3 * (1 << 20) + 17)  # spans several read blocks
+    path.write_bytes(payload)
+    assert sha256_file(path) == hashlib.sha256(payload).hexdigest()
+    (tmp_path / "empty").write_bytes(b"")
+    assert sha256_file(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()

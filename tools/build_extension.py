@@ -38,7 +38,6 @@ unnecessary: the CLI is plain Python).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib.util
 import os
 import re
@@ -50,6 +49,9 @@ import tomllib
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+if str(REPO_ROOT) not in sys.path:  # a script: the repository root is not on the path
+    sys.path.insert(0, str(REPO_ROOT))
+from core.artifact import sha256_file  # noqa: E402
 MANIFEST = REPO_ROOT / "blender_manifest.toml"
 LOCK = REPO_ROOT / "tools" / "wheels.lock"
 WHEELS_DIR = REPO_ROOT / "wheels"
@@ -164,14 +166,6 @@ def write_lock(digests: dict[str, str], path: Path = LOCK) -> None:
     path.write_text(header + "".join(f"{digests[n]}  {n}\n" for n in sorted(digests)))
 
 
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 # ------------------------------------------------------------------------------------------------
 # Fetching the wheels
 
@@ -207,14 +201,14 @@ def fetch_wheels(filenames: list[str], lock: dict[str, str], wheels_dir: Path = 
     if unlocked:
         raise SystemExit(f"error: {LOCK.name} has no hash for {unlocked}; run --update-lock and review it")
     wheels_dir.mkdir(exist_ok=True)
-    needed = [n for n in filenames if not ((wheels_dir / n).is_file() and sha256(wheels_dir / n) == lock[n])]
+    needed = [n for n in filenames if not ((wheels_dir / n).is_file() and sha256_file(wheels_dir / n) == lock[n])]
     print(f"wheels: {len(filenames) - len(needed)} of {len(filenames)} present and verified", flush=True)
     if not needed:
         return
     with tempfile.TemporaryDirectory(prefix="pm-wheels-") as tmp:
         pip_download(needed, Path(tmp))
         for name in needed:
-            digest = sha256(Path(tmp) / name)
+            digest = sha256_file(Path(tmp) / name)
             if digest != lock[name]:
                 raise SystemExit(f"error: {name}: SHA-256 {digest} does not match {lock[name]} in {LOCK.name}")
             shutil.move(str(Path(tmp) / name), wheels_dir / name)
@@ -226,7 +220,7 @@ def update_lock(filenames: list[str], wheels_dir: Path = WHEELS_DIR) -> None:
     wheels_dir.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="pm-wheels-") as tmp:
         pip_download(filenames, Path(tmp))
-        digests = {n: sha256(Path(tmp) / n) for n in filenames}
+        digests = {n: sha256_file(Path(tmp) / n) for n in filenames}
         for name in filenames:
             shutil.move(str(Path(tmp) / name), wheels_dir / name)
     write_lock(digests)
@@ -392,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         names = wheel_filenames(tomllib.loads(wanted))
         lock = read_lock()
         if args.no_fetch:
-            bad = [n for n in names if not ((wheels_dir / n).is_file() and sha256(wheels_dir / n) == lock.get(n))]
+            bad = [n for n in names if not ((wheels_dir / n).is_file() and sha256_file(wheels_dir / n) == lock.get(n))]
             if bad:
                 raise SystemExit(f"error: --no-fetch: {len(bad)} wheels missing or unverified in {wheels_dir} "
                                  f"(first: {bad[0]}); build without --no-fetch to download them")

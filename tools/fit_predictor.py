@@ -32,6 +32,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from core.upstream import store as data
+from core.upstream.layout import NBRDF, SERRANO, Upstream
 from core.perception import predictor
 from core.perception import ratings  # noqa: E402
 
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="fit and report, but write nothing")
     args = parser.parse_args(argv)
 
-    root = data.resolve_data_dir(("merl_nbrdf", "serrano2016"))
+    upstream = Upstream(data.resolve_data_dir((NBRDF, SERRANO)))
     start = time.perf_counter()
     if args.basis:
         from core.space.pca import PCSpace
@@ -90,8 +91,8 @@ def main(argv=None) -> int:
         from core.space.basis import build_from_nbrdf
 
         _log("building the 5-component basis from merl_nbrdf (about a minute) ...")
-        space = build_from_nbrdf(root / "merl_nbrdf")
-    table = ratings.mos_from_surveys(root / "serrano2016" / "surveys")
+        space = build_from_nbrdf(upstream.nbrdf_dir)
+    table = ratings.mos_from_surveys(upstream.surveys_dir)
     model, names, x, y = predictor.calibrate(space, table)
     _log(f"calibration set: {len(names)} rated MERL materials, {x.shape[1]} statistics "
          f"({time.perf_counter() - start:.0f} s so far)")

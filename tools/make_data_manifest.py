@@ -12,20 +12,22 @@ sorted keys, no timestamps.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from core.upstream.store import STAMP_NAME  # noqa: E402  (the repository root is not on the path for a script)
+# The repository root is not on the path for a script.
+from core.artifact import sha256_file  # noqa: E402
+from core.upstream.layout import NBRDF, SERRANO, SURVEYS, Upstream  # noqa: E402
+from core.upstream.store import STAMP_NAME  # noqa: E402
 
 FORMAT_VERSION = 1
 KIND = "perceptual-materials/upstream-manifest"
 
 # What the upstream folders cannot tell us: public homes, and which files the project can do without.
 DATASETS = {
-    "merl_nbrdf": {
+    NBRDF: {
         "kind": "zip",
         "url": "https://github.com/asztr/Neural-BRDF/raw/main/data/merl_nbrdf.zip",
         "homepage": "https://github.com/asztr/Neural-BRDF",
@@ -36,7 +38,7 @@ DATASETS = {
         "optional": {"LICENSE"},
         "remote_prefix": {},
     },
-    "serrano2016": {
+    SERRANO: {
         "kind": "files",
         "url": "https://github.com/ana-serrano/Material-app/raw/master/surveydata_and_training/data_Mturks/",
         "homepage": "https://github.com/ana-serrano/Material-app",
@@ -46,18 +48,9 @@ DATASETS = {
         # The authors' helper files next to the surveys; nothing here reads them.
         "optional": {"surveys/token_count.m", "surveys/tokens.xls"},
         # Local surveys/ is data/ on the remote.
-        "remote_prefix": {"surveys/": "data/"},
+        "remote_prefix": {f"{SURVEYS}/": "data/"},
     },
 }
-
-
-def sha256_file(path: Path) -> str:
-    """SHA-256 of the file at ``path``, as lowercase hex."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def remote_path(rel: str, prefixes: dict[str, str]) -> str:
@@ -101,7 +94,8 @@ def build_manifest(upstream: Path) -> dict:
     return {
         "kind": KIND,
         "format_version": FORMAT_VERSION,
-        "datasets": {name: dataset_entry(upstream / name, spec) for name, spec in DATASETS.items()},
+        "datasets": {name: dataset_entry(Upstream(upstream).dataset_dir(name), spec)
+                     for name, spec in DATASETS.items()},
     }
 
 

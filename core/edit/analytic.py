@@ -654,19 +654,20 @@ def build_from_upstream(root, basis=None, log=print, n_cells: int = N_FIT_CELLS)
     neural MERL reconstructions, is not given). The PC-space functionals are trained on the same scores
     (stimulus positions as in :func:`core.space.build.stimulus_positions`) for the CV table.
     """
+    from ..upstream.layout import Upstream
     from ..upstream.published import load_published_L
     from ..perception.ratings import ATTRIBUTES, mos_from_surveys
     from ..space.build import stimulus_positions
 
-    root = Path(root)
+    upstream = Upstream(root)
     started = time.perf_counter()
     if basis is None:
         from ..space.basis import build_from_nbrdf
 
         log("building the PC basis from the neural MERL reconstructions")
-        basis = build_from_nbrdf(root / "merl_nbrdf")
-    mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
-    published = load_published_L(root / "serrano2016")
+        basis = build_from_nbrdf(upstream.nbrdf_dir)
+    mos = mos_from_surveys(upstream.surveys_dir).subset(attributes=ATTRIBUTES)
+    published = load_published_L(upstream.serrano_dir)
     geom = CellGeometry.from_cells(fit_cells(basis.cells_, n_cells))
     log(f"reconstructing {len(mos.stimuli)} rated stimuli at {len(geom.cells)} cells")
     values = stimulus_values(basis, mos.stimuli, published, geom.cells)

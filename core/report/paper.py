@@ -158,19 +158,20 @@ def rating_variance(survey_dir, stimuli, attributes) -> np.ndarray:
 
 def load_rating_data(root, space: ControlSpace) -> RatingData:
     """MOS, coordinates in ``space`` and rating variance of the rated stimuli from a data root with serrano2016."""
+    from ..upstream.layout import Upstream
     from ..upstream.published import load_published_L
     from ..perception.ratings import ATTRIBUTES, mos_from_surveys
     from ..space.build import stimulus_positions
 
-    surveys = Path(root) / "serrano2016" / "surveys"
-    mos = mos_from_surveys(surveys).subset(attributes=ATTRIBUTES)
+    upstream = Upstream(root)
+    mos = mos_from_surveys(upstream.surveys_dir).subset(attributes=ATTRIBUTES)
     data = RatingData(mos)
     try:
-        data.positions, _ = stimulus_positions(space.basis, mos.stimuli, load_published_L(Path(root) / "serrano2016"))
+        data.positions, _ = stimulus_positions(space.basis, mos.stimuli, load_published_L(upstream.serrano_dir))
     except (KeyError, ValueError) as exc:
         data.notes.append(f"the rated stimuli have no coordinates in this space ({exc}); its basis is not the "
                           "MERL one, so Fig. 5 cannot be fitted")
-    data.variance = rating_variance(surveys, mos.stimuli, ATTRIBUTES)
+    data.variance = rating_variance(upstream.surveys_dir, mos.stimuli, ATTRIBUTES)
     return data
 
 

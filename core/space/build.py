@@ -22,6 +22,7 @@ from .control import ControlSpace, coordinates, hull_range
 from ..perception.functionals import AttributeFunctionals
 from .hull import Hull, convex_combination_of_nearest, gibbs_sample
 from .pca import PCSpace, StreamedFit, basis_cells, cell_chunks
+from ..upstream.layout import Upstream
 from ..upstream.published import load_published_L, merl_name
 from ..perception.ratings import ATTRIBUTES, mos_from_surveys
 
@@ -117,13 +118,13 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     (evaluated again if none can be written). ``progress(fraction, message)``, when given, is
     called often (fraction from 0 to 1) for a progress bar; ``log`` gets the stage lines.
     """
-    root = Path(root)
+    upstream = Upstream(root)
     started = time.perf_counter()
     report = progress or (lambda fraction, message: None)
     log("evaluating the 100 neural MERL reconstructions")
     report(0.0, "loading the neural MERL reconstructions")
     cells = basis_cells()
-    source = NbrdfCells(root / "merl_nbrdf", cells)
+    source = NbrdfCells(upstream.nbrdf_dir, cells)
     with one_blas_thread(), source:
         fit = StreamedFit(cells, len(source.names))
         basis = fit_streamed(source, fit, source.names,
@@ -131,8 +132,8 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
                               "n_materials": len(source.names)}, report, share=(0.0, 0.6))
         log("computing mean opinion scores from the raw surveys")
         report(0.6, "computing mean opinion scores from the raw surveys")
-        mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
-        positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(root / "serrano2016"))
+        mos = mos_from_surveys(upstream.surveys_dir).subset(attributes=ATTRIBUTES)
+        positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(upstream.serrano_dir))
         log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
         log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
         report(0.62, "fitting 14 RBF functionals")

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .layout import PUBLISHED
+
 MERL_SUFFIX = "_5PCs"
 
 
@@ -19,7 +21,7 @@ def load_published_L(serrano_dir: str | Path) -> dict[str, np.ndarray]:
     """Published L coordinates (5,) by stimulus name, from a ``serrano2016`` folder."""
     from scipy.io import loadmat  # Only this loader needs scipy.io.
 
-    folder = Path(serrano_dir) / "projections_Lab"
+    folder = Path(serrano_dir) / PUBLISHED
     files = sorted(folder.glob("*.mat"))
     if not files:
         raise FileNotFoundError(f"{folder}: no published coordinates (*.mat); is this a serrano2016 folder?")

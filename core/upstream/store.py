@@ -17,7 +17,6 @@ Stdlib only; never imports bpy.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import re
@@ -35,8 +34,9 @@ from collections.abc import Callable, Iterable, Mapping
 from functools import lru_cache
 from pathlib import Path, PurePosixPath
 
-from ..artifact import ArtifactError, write_text_atomic
+from ..artifact import ArtifactError, sha256_file, write_text_atomic
 from ..errors import CoreError
+from .layout import DATASETS, Upstream
 
 __all__ = [
     "DATASETS",
@@ -57,7 +57,6 @@ __all__ = [
 ]
 
 ENV_VAR = "MATERIAL_APPEARANCE_DATA"
-DATASETS = ("merl_nbrdf", "serrano2016")
 FETCH_COMMAND = "python -m core fetch-data"
 MANIFEST_PATH = Path(__file__).with_name("manifest.json")
 MANIFEST_KIND = "perceptual-materials/upstream-manifest"
@@ -194,7 +193,7 @@ def missing_files(data_root: str | os.PathLike, dataset: str, *, manifest=None) 
     An existence check only (no hashing), cheap enough to run before every use; see :func:`verify`.
     """
     entry = _dataset(_manifest(manifest), dataset)
-    folder = Path(data_root) / dataset
+    folder = Upstream(data_root).dataset_dir(dataset)
     return [rel for rel, f in sorted(entry["files"].items()) if f["required"] and not (folder / rel).is_file()]
 
 
@@ -250,7 +249,7 @@ def resolve_data_dir(
 
 def _size_problems(root: Path, dataset: str, manifest: Mapping) -> list[str]:
     """Listed files of ``root/<dataset>/`` whose size differs from the manifest's (one stat each)."""
-    folder = root / dataset
+    folder = Upstream(root).dataset_dir(dataset)
     problems = []
     for rel, f in sorted(_dataset(manifest, dataset)["files"].items()):
         path = folder / rel
@@ -292,7 +291,7 @@ def _cache_problems(root: Path, dataset: str, manifest: Mapping) -> list[str]:
     file, and hashing happens only for what changed.
     """
     ds = _dataset(manifest, dataset)
-    folder = root / dataset
+    folder = Upstream(root).dataset_dir(dataset)
     problems = _size_problems(root, dataset, manifest)
     if problems:
         return problems
@@ -302,7 +301,7 @@ def _cache_problems(root: Path, dataset: str, manifest: Mapping) -> list[str]:
     if not changed:
         return []
     for rel in changed:
-        got = _sha256(folder / rel)
+        got = sha256_file(folder / rel)
         if got != ds["files"][rel]["sha256"]:
             problems.append(f"{folder / rel}: checksum mismatch (expected sha256 {ds['files'][rel]['sha256']}, "
                             f"got {got})")
@@ -352,14 +351,6 @@ def _not_found_message(missing: Mapping[str, list[str]], root: Path, manifest: M
 # Verifying
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def verify(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> list[str]:
     """Hash the files of ``data_root/<dataset>/`` against the manifest; return the problems found.
 
@@ -367,7 +358,7 @@ def verify(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> list
     present listed file has the listed size and SHA-256. Files the manifest does not list are ignored.
     """
     entry = _dataset(_manifest(manifest), dataset)
-    folder = Path(data_root) / dataset
+    folder = Upstream(data_root).dataset_dir(dataset)
     if not folder.is_dir():
         return [f"{folder}: no such folder; download it with {FETCH_COMMAND} --dataset {dataset}"]
     problems = []
@@ -381,7 +372,7 @@ def verify(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> list
         if size != f["size"]:
             problems.append(f"{path}: size {size} bytes, expected {f['size']}")
             continue
-        got = _sha256(path)
+        got = sha256_file(path)
         if got != f["sha256"]:
             problems.append(f"{path}: checksum mismatch (expected sha256 {f['sha256']}, got {got})")
     return problems
@@ -416,7 +407,7 @@ class _NotFound(DownloadError):
 
 def _download(opener, url: str, path: Path, *, limit: int, label: str, meter: _Meter, timeout: float,
               announce_total: bool = False) -> str:
-    """Stream ``url`` into ``path``, refusing more than ``limit`` bytes; return the SHA-256 of what arrived."""
+    """Stream ``url`` into ``path``, refusing more than ``limit`` bytes; return the SHA-256 of what was written."""
     meter.check_cancel()
     request = urllib.request.Request(url, headers={"User-Agent": _USER_AGENT})
     try:
@@ -426,7 +417,6 @@ def _download(opener, url: str, path: Path, *, limit: int, label: str, meter: _M
         raise cls(f"{label}: the server answered {exc.code} {exc.reason} for {url}") from exc
     except (urllib.error.URLError, OSError, ValueError) as exc:
         raise DownloadError(f"{label}: cannot reach {url} ({getattr(exc, 'reason', exc)})") from exc
-    digest = hashlib.sha256()
     received = 0
     with response, open(path, "wb") as out:
         length = response.headers.get("Content-Length", "")
@@ -447,9 +437,8 @@ def _download(opener, url: str, path: Path, *, limit: int, label: str, meter: _M
             if received > limit:
                 raise DownloadError(f"{label}: more than the {limit} bytes allowed for it arrived; refusing {url}")
             out.write(chunk)
-            digest.update(chunk)
             meter.add(len(chunk), label)
-    return digest.hexdigest()
+    return sha256_file(path)
 
 
 def _check_hash(label: str, entry: Mapping, got: str, size: int, source: str) -> None:
@@ -529,7 +518,7 @@ def _extract_one(zf: zipfile.ZipFile, candidates: list[zipfile.ZipInfo], path: P
     path.parent.mkdir(parents=True, exist_ok=True)
     first_error = None
     for info in candidates:
-        digest, size = hashlib.sha256(), 0
+        size = 0
         # Read at most one byte more than expected, so a lying header cannot fill the disk.
         with zf.open(info) as src, open(path, "wb") as out:
             while size <= entry["size"]:
@@ -537,10 +526,9 @@ def _extract_one(zf: zipfile.ZipFile, candidates: list[zipfile.ZipInfo], path: P
                 if not chunk:
                     break
                 size += len(chunk)
-                digest.update(chunk)
                 out.write(chunk)
         try:
-            _check_hash(label, entry, digest.hexdigest(), size, f"{archive_label} member {info.filename!r}")
+            _check_hash(label, entry, sha256_file(path), size, f"{archive_label} member {info.filename!r}")
             return
         except DownloadError as exc:
             first_error = first_error or exc
@@ -601,7 +589,7 @@ def _fetch_into(ds: Mapping, dataset: str, url: str, dest_root: Path, meter: _Me
     work = Path(tempfile.mkdtemp(prefix=f".{dataset}.partial-", dir=dest_root))
     keep_work = False
     try:
-        stage = work / dataset
+        stage = Upstream(work).dataset_dir(dataset)  # laid out as its final place
         stage.mkdir()
         if ds["kind"] == "zip":
             _fetch_zip(ds, dataset, url, stage, work, meter, opener, timeout, max_bytes)
@@ -609,7 +597,7 @@ def _fetch_into(ds: Mapping, dataset: str, url: str, dest_root: Path, meter: _Me
             _fetch_files(ds, dataset, url, stage, meter, opener, timeout)
         meter.check_cancel()
         _write_stamp(stage, ds)
-        final = dest_root / dataset
+        final = Upstream(dest_root).dataset_dir(dataset)
         try:
             _swap_in(stage, final, work / "previous", dataset)
         except _SwapFailed as exc:
