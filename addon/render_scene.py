@@ -43,6 +43,8 @@ __all__ = [
     "read_exr_with_blender",
     "render_to_array",
     "scene_object",
+    "set_exr_output",
+    "sphere_mesh",
 ]
 
 #: Name of the rendered object (sphere or plane) in the scene built by :func:`build_scene`.
@@ -99,10 +101,11 @@ def _camera_object(camera: Camera) -> bpy.types.Object:
     return obj
 
 
-def _sphere_mesh(segments: int = SPHERE_SEGMENTS, rings: int = SPHERE_RINGS) -> bpy.types.Mesh:
-    """A smooth-shaded UV sphere of radius 1, faces wound outwards.
+def sphere_mesh(name: str = "PM Sphere", segments: int = SPHERE_SEGMENTS, rings: int = SPHERE_RINGS) -> bpy.types.Mesh:
+    """A new smooth-shaded UV sphere mesh ``name`` of radius 1 at the origin, faces wound outwards.
 
-    Built with numpy and ``from_pydata`` (``bmesh.ops.create_uvsphere`` takes seconds at this size).
+    The add-on's one sphere: the reference scenes' and the asset thumbnails'. Built with numpy and
+    ``from_pydata`` (``bmesh.ops.create_uvsphere`` takes seconds at this size; this, about 0.1 s).
     Its vertex normals equal its vertex positions (to 1e-4), so Cycles' interpolated normal at a hit
     is the radial direction of the hit point, and the facets lie within 1e-4 of the exact sphere.
     """
@@ -118,7 +121,7 @@ def _sphere_mesh(segments: int = SPHERE_SEGMENTS, rings: int = SPHERE_RINGS) -> 
     faces = np.stack([np.zeros(segments, int), idx[0], nxt[0]], -1).tolist()
     faces += np.stack([idx[:-1], idx[1:], nxt[1:], nxt[:-1]], -1).reshape(-1, 4).tolist()
     faces += np.stack([idx[-1], np.full(segments, south), nxt[-1]], -1).tolist()
-    mesh = bpy.data.meshes.new("PM Sphere")
+    mesh = bpy.data.meshes.new(name)
     mesh.from_pydata(verts.tolist(), [], faces)
     mesh.shade_smooth()
     mesh.update()
@@ -170,7 +173,7 @@ def build_scene(
     cam = _camera_object(camera)
     scene.collection.objects.link(cam)
     scene.camera = cam
-    mesh = _sphere_mesh() if shape == "sphere" else _plane_mesh(plane_tilt, plane_size)
+    mesh = sphere_mesh() if shape == "sphere" else _plane_mesh(plane_tilt, plane_size)
     scene.collection.objects.link(bpy.data.objects.new(OBJECT_NAME, mesh))
 
     render = scene.render
@@ -282,6 +285,21 @@ def read_exr_with_blender(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(pixels.reshape(height, width, -1)[::-1, :, :3])
 
 
+def set_exr_output(scene: bpy.types.Scene, alpha: bool = False) -> None:
+    """Make ``scene`` render to 32-bit float OpenEXR, ZIP compression (lossless), RGB or with ``alpha`` RGBA.
+
+    The one place that says how the add-on's renders are written (linear, as rendered: the view
+    transform never touches EXR data), so every reader gets full-float pixels.
+    """
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):  # Blender 5.0 groups file formats by media type
+        settings.media_type = "IMAGE"
+    settings.file_format = "OPEN_EXR"
+    settings.color_depth = "32"
+    settings.color_mode = "RGBA" if alpha else "RGB"
+    settings.exr_codec = "ZIP"
+
+
 def render_to_array(scene: bpy.types.Scene | None = None) -> np.ndarray:
     """Render ``scene`` with Cycles and return its linear RGB as float32 ``(H, W, 3)``, top row first.
 
@@ -290,13 +308,7 @@ def render_to_array(scene: bpy.types.Scene | None = None) -> np.ndarray:
     mode the Render Result has no readable pixels.
     """
     scene = bpy.context.scene if scene is None else scene
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):  # Blender 5.0 groups file formats by media type
-        settings.media_type = "IMAGE"
-    settings.file_format = "OPEN_EXR"
-    settings.color_depth = "32"
-    settings.color_mode = "RGB"
-    settings.exr_codec = "ZIP"
+    set_exr_output(scene)
     previous = scene.render.filepath
     with tempfile.TemporaryDirectory(prefix="pm-render-") as tmp:
         path = Path(tmp) / "render.exr"

@@ -19,6 +19,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from . import render_scene
+
 #: Default HDRI: a bundled studio light (``<bpy>/datafiles/studiolights/world/``).
 DEFAULT_HDRI = "forest.exr"
 
@@ -48,24 +50,6 @@ def load_hdri(path) -> bpy.types.Image:
             bpy.data.images.remove(image)
         raise ThumbnailError(f"cannot read the HDRI {path}: not an image Blender can open")
     return image
-
-
-def _sphere(segments: int = 48, rings: int = 24) -> bpy.types.Mesh:
-    theta = np.arange(1, rings) * (np.pi / rings)
-    phi = np.arange(segments) * (2.0 * np.pi / segments)
-    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    ring = np.stack([st * np.cos(phi), st * np.sin(phi), np.repeat(ct, segments, axis=1)], axis=-1)
-    verts = np.concatenate([[[0.0, 0.0, 1.0]], ring.reshape(-1, 3), [[0.0, 0.0, -1.0]]])
-    idx = 1 + np.arange((rings - 1) * segments).reshape(rings - 1, segments)
-    nxt = np.roll(idx, -1, axis=1)
-    south = len(verts) - 1
-    faces = np.stack([np.zeros(segments, int), idx[0], nxt[0]], -1).tolist()
-    faces += np.stack([idx[:-1], idx[1:], nxt[1:], nxt[:-1]], -1).reshape(-1, 4).tolist()
-    faces += np.stack([idx[-1], np.full(segments, south), nxt[-1]], -1).tolist()
-    mesh = bpy.data.meshes.new("PM Thumbnail Sphere")
-    mesh.from_pydata(verts.tolist(), [], faces)
-    mesh.shade_smooth()
-    return mesh
 
 
 def render(material: bpy.types.Material, hdri_path=None, size: int = 128, samples: int = 16) -> np.ndarray:
@@ -104,7 +88,7 @@ def render(material: bpy.types.Material, hdri_path=None, size: int = 128, sample
         made.insert(0, (bpy.data.objects, cam_obj))
         cam_obj.location = (0.0, -5.0, 0.0)
         cam_obj.rotation_euler = (math.pi / 2.0, 0.0, 0.0)
-        mesh = _sphere()
+        mesh = render_scene.sphere_mesh("PM Thumbnail Sphere")
         made.append((bpy.data.meshes, mesh))
         mesh.materials.append(material)
         sphere = bpy.data.objects.new("PM Thumbnail Sphere", mesh)
@@ -121,11 +105,7 @@ def render(material: bpy.types.Material, hdri_path=None, size: int = 128, sample
         scene.cycles.device = 'CPU'
         scene.cycles.samples = int(samples)
         scene.cycles.use_denoising = False
-        settings = r.image_settings
-        if hasattr(settings, "media_type"):  # Blender 5.0 groups file formats by media type
-            settings.media_type = 'IMAGE'
-        settings.file_format = 'OPEN_EXR'
-        settings.color_mode = 'RGBA'
+        render_scene.set_exr_output(scene, alpha=True)  # transparent film: the alpha is the preview's
         with tempfile.TemporaryDirectory(prefix="pm-thumb-") as tmp:
             r.filepath = os.path.join(tmp, "thumb.exr")
             r.use_file_extension = False

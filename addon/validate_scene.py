@@ -89,13 +89,7 @@ def bake_material(lut_path: str | os.PathLike, name: str) -> bpy.types.Material:
 
 def render_exr(scene: bpy.types.Scene, path: str | os.PathLike) -> None:
     """Render ``scene`` with Cycles to a 32-bit float RGB OpenEXR (ZIP) at ``path`` (linear, as rendered)."""
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):  # Blender 5.0 groups file formats by media type
-        settings.media_type = "IMAGE"
-    settings.file_format = "OPEN_EXR"
-    settings.color_depth = "32"
-    settings.color_mode = "RGB"
-    settings.exr_codec = "ZIP"
+    rs.set_exr_output(scene)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".part.exr")  # so a killed render never leaves a truncated file

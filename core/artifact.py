@@ -208,6 +208,7 @@ def sha256_file(path: str | os.PathLike) -> str:
             digest.update(block)
     return digest.hexdigest()
 
+
 # -- atomic writes ---------------------------------------------------------------------------------
 
 _HOST = hashlib.sha256(socket.gethostname().encode("utf-8", "replace")).hexdigest()[:4]
@@ -309,6 +310,29 @@ def save_npz(path: str | os.PathLike, kind: str, version: int, meta: Mapping, ar
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **payload)
+
+
+# -- OpenEXR ----------------------------------------------------------------------------------------
+
+
+def write_exr(path: str | os.PathLike, rgb: np.ndarray, attributes: Mapping | None = None) -> None:
+    """Write ``rgb`` (H, W, 3), top row first, as the "RGB" channels of an OpenEXR file at ``path``, atomically.
+
+    The one place that says how the project writes EXR files: scanline image, ZIP compression
+    (lossless); the pixel type is the array's (float32 for FLOAT, float16 for HALF). ``attributes``
+    become extra header attributes (strings, or numbers as OpenEXR stores them); they may not replace
+    those two settings (``ValueError``). OpenEXR is imported here only, so numpy-only callers never load it.
+    """
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (attributes or {}).items():
+        if key in header:
+            raise ValueError(f"metadata key {key!r} would overwrite a required EXR attribute")
+        header[key] = value
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, {"RGB": np.ascontiguousarray(rgb)}) as f:
+            f.write(str(tmp))
 
 
 # Errors zipfile and zlib raise on damaged archives (bad directory, CRC, unsupported or encrypted members).

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifact import ArtifactError, atomic_path, one_line, parse_json, require_regular_file
+from ..artifact import ArtifactError, one_line, parse_json, require_regular_file, write_exr
 from .lobes import Bake
 
 KIND = "brdf-lut"
@@ -76,14 +76,10 @@ def write_lut(path: str | os.PathLike, bake: Bake, provenance: dict | None = Non
 
     ``provenance`` (JSON-able) is merged over ``bake.provenance`` and stored in the header.
     """
-    import OpenEXR
-
     prov = dict(bake.provenance)
     prov.update(provenance or {})
     rgb = np.ascontiguousarray(bake.weights[::-1], dtype=np.float32)  # scanline 0 = last bin (top)
-    header = {
-        "compression": OpenEXR.ZIP_COMPRESSION,
-        "type": OpenEXR.scanlineimage,
+    write_exr(path, rgb, {
         PREFIX + "kind": KIND,
         PREFIX + "format_version": FORMAT_VERSION,
         PREFIX + "roughness": _json_floats(bake.roughness),
@@ -91,9 +87,7 @@ def write_lut(path: str | os.PathLike, bake: Bake, provenance: dict | None = Non
         PREFIX + "relative_error": _json_floats(bake.relative_error),
         PREFIX + "provenance": json.dumps(prov, sort_keys=True),
         PREFIX + "layout": LAYOUT,
-    }
-    with atomic_path(path) as tmp:
-        OpenEXR.File(header, {"RGB": rgb}).write(str(tmp))
+    })
 
 
 def _floats(header: dict, name: str, path: Path) -> np.ndarray:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifact import atomic_path
+from ..artifact import write_exr as _write_exr
 
 __all__ = [
     "bundled_hdris",
@@ -100,16 +100,9 @@ def write_exr(
         raise ValueError(f"image must have shape (H, W, 3), got {img.shape}")
     if not np.all(np.isfinite(img)):
         raise ValueError("image contains NaN or infinity")
-    exr = _openexr()
+    _openexr()  # its message says how to install OpenEXR
     pixels = np.ascontiguousarray(img, dtype=np.float16 if half else np.float32)
-    header = {"compression": exr.ZIP_COMPRESSION, "type": exr.scanlineimage}
-    for key, value in (metadata or {}).items():
-        if key in header:
-            raise ValueError(f"metadata key {key!r} would overwrite a required EXR attribute")
-        header[str(key)] = str(value)
-    with atomic_path(path) as tmp:
-        with exr.File(header, {"RGB": pixels}) as f:
-            f.write(str(tmp))
+    _write_exr(path, pixels, {str(key): str(value) for key, value in (metadata or {}).items()})
 
 
 def read_exr_metadata(path: str | os.PathLike) -> dict:
