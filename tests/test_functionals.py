@@ -418,13 +418,14 @@ def test_functionals_of_the_published_data_cross_validate_well():
     root = os.environ.get("MATERIAL_APPEARANCE_DATA")
     if not root:
         pytest.skip("MATERIAL_APPEARANCE_DATA is not set")
+    from core.upstream.layout import Upstream
     from core.upstream.published import load_published_L
     from core.perception.ratings import mos_from_surveys
 
-    serrano = Path(root).expanduser() / "serrano2016"
-    ratings = mos_from_surveys(serrano / "surveys")
+    upstream = Upstream(Path(root).expanduser())
+    ratings = mos_from_surveys(upstream.surveys_dir)
     assert ratings.scores.shape == (346, 14)
-    published = load_published_L(serrano)
+    published = load_published_L(upstream.serrano_dir)
     X = np.array([published[s] for s in ratings.stimuli]) / 100.0  # the functionals act on L / 100
     Y = ratings.scores
 

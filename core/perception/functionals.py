@@ -135,10 +135,12 @@ def _stacked_activations(X: np.ndarray, centers_t: np.ndarray, beta: np.ndarray,
     if normalized is True:
         # scipy.special.softmax's expression. Subtracting the row maximum first keeps the normalised
         # form finite even where every Gaussian underflows (far from all centres with a large beta).
-        g = np.exp(z - z.max(axis=2, keepdims=True))
-        return g / g.sum(axis=2, keepdims=True)
+        z -= z.max(axis=2, keepdims=True)
+        g = np.exp(z, out=z)
+        g /= g.sum(axis=2, keepdims=True)
+        return g
     if normalized is False:
-        return np.exp(z)
+        return np.exp(z, out=z)
     g = np.exp(z - np.where(normalized, z.max(axis=2, keepdims=True), 0.0))
     return g / np.where(normalized, g.sum(axis=2, keepdims=True), 1.0)
 
