@@ -1,1 +1,2 @@
-"""The public upstream data: locating, verifying and downloading it; the authors' published numbers."""
+"""The public upstream data: its layout below a data root (``layout.Upstream``), locating, verifying and
+downloading it (``store``); the authors' published numbers (``published``)."""
