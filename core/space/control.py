@@ -28,7 +28,7 @@ from ..artifact import ArtifactError, load_npz_versions, one_line, save_npz
 from ..perception.functionals import AttributeFunctionals
 from ..perception.vocabulary import PAPER, Vocabulary, VocabularyError, default_for
 from .hull import Hull, gibbs_sample
-from ..edit.inverse import StackedFunctionals
+from ..perception.functionals import StackedFunctionals
 from .pca import PCSpace
 
 KIND = "control-space"
