@@ -25,10 +25,10 @@ from ..core.edit import presets as core_presets
 from . import live, session, start, thumbnail
 from .prologue import MaterialOperator, material_operator
 from .properties import active_material
+from ..core.upstream.layout import DATASETS
 
 #: Presets shipped with the extension (``presets/`` at its root).
 SHIPPED_PRESETS = Path(__file__).resolve().parent.parent / "presets"
-_UPSTREAM = ("merl_nbrdf", "serrano2016")
 
 
 def user_presets_dir() -> Path:
@@ -219,7 +219,7 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
         if root is None and not bpy.app.online_access:
             self.report({'ERROR'}, "The human-rated space needs the public data: turn on "
                         f"{session.ONLINE_ACCESS} to download it, set {data.ENV_VAR} to a folder that holds "
-                        f"{' and '.join(_UPSTREAM)}, or load a space built with `python -m core build-space`")
+                        f"{' and '.join(DATASETS)}, or load a space built with `python -m core build-space`")
             return {'CANCELLED'}
 
         def work(job):
@@ -231,7 +231,7 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
                     job.report(f"downloading {label} ({done >> 20} of {total >> 20} MB)" if total
                                else f"downloading {label}", done / total if total else None)
 
-                found = data.resolve_data_dir(_UPSTREAM, allow_download=True, cache_dir=session.user_dir("upstream"),
+                found = data.resolve_data_dir(DATASETS, allow_download=True, cache_dir=session.user_dir("upstream"),
                                               progress=progress, cancel=job.cancel)
             def built(fraction, message):
                 job.report(message, fraction)  # the panel's progress bar
@@ -254,7 +254,7 @@ def _local_upstream() -> Path | None:
 
     for cache_dir in (None, session.user_dir("upstream")):
         try:
-            return data.resolve_data_dir(_UPSTREAM, cache_dir=cache_dir)
+            return data.resolve_data_dir(DATASETS, cache_dir=cache_dir)
         except (data.DataNotFoundError, OSError, ValueError):
             if os.environ.get(data.ENV_VAR):
                 return None  # an explicit data folder is authoritative (see core.upstream.store)

@@ -37,6 +37,7 @@ from core.bake.lobes import (  # noqa: E402
 from core.brdf.grid import merl_grid  # noqa: E402
 from core.bake.lut import lut_rgba  # noqa: E402
 from core.space.pca import PCSpace, basis_cells  # noqa: E402
+from core.upstream.layout import NBRDF, Upstream  # noqa: E402
 
 
 def _median_ms(fn, repeat: int) -> float:
@@ -86,7 +87,7 @@ def _quality(n: int, stride: int) -> None:
     if os.environ.get(data.ENV_VAR):
         from core.brdf import neural as nbrdf
 
-        folder = data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf"
+        folder = Upstream(data.resolve_data_dir((NBRDF,))).nbrdf_dir
         files = nbrdf.list_materials(folder)
         files = [files[i] for i in np.linspace(0, len(files) - 1, min(n, len(files))).astype(int)]
         items = [
@@ -125,7 +126,7 @@ def main() -> int:
     if os.environ.get(data.ENV_VAR):
         from core.space.basis import build_from_nbrdf
 
-        space = build_from_nbrdf(data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf")
+        space = build_from_nbrdf(Upstream(data.resolve_data_dir((NBRDF,))).nbrdf_dir)
         label = "real basis (100 neural MERL reconstructions)"
     else:
         space = synthetic_space()

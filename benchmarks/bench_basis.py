@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from core.upstream import store as data  # noqa: E402
 from core.space.basis import evaluate_nbrdf_folder  # noqa: E402
 from core.space.pca import PCSpace, basis_cells  # noqa: E402
+from core.upstream.layout import NBRDF, Upstream  # noqa: E402
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -34,11 +35,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeat", type=int, default=20)
     args = parser.parse_args()
-    root = data.resolve_data_dir(("merl_nbrdf",))
+    root = data.resolve_data_dir((NBRDF,))
 
     start = time.perf_counter()
     cells = basis_cells()
-    names, values = evaluate_nbrdf_folder(root / "merl_nbrdf", cells)
+    names, values = evaluate_nbrdf_folder(Upstream(root).nbrdf_dir, cells)
     t_eval = time.perf_counter() - start
     start = time.perf_counter()
     space = PCSpace().fit(values, cells, names=names)

@@ -37,6 +37,7 @@ from core.render import imagediff  # noqa: E402
 from core.render import reference as render_mod  # noqa: E402
 from core.render import validate as v  # noqa: E402
 from core.render.validate import _directions, _frames, _Pyramid, _row_solid_angles  # noqa: E402,F401
+from core.upstream.layout import NBRDF, Upstream  # noqa: E402
 
 BASE_HEIGHT, CONE = v.BASE_HEIGHT, v.CONE
 
@@ -163,7 +164,7 @@ def main(argv=None) -> int:
         from core.upstream import store as data
         from core.space.basis import build_from_nbrdf
 
-        space = build_from_nbrdf(data.resolve_data_dir(("merl_nbrdf",)) / "merl_nbrdf")
+        space = build_from_nbrdf(Upstream(data.resolve_data_dir((NBRDF,))).nbrdf_dir)
     cases = v.merl_cases(space, v.select_materials(space.training_names_, args.materials))
     camera = render_mod.Camera(args.resolution, args.resolution)
     print(f"{'material':<26} {'H':>5} {'old cpu s':>10} {'new cpu s':>10} {'ratio':>6}  {'max rel diff':>12} {'dE old/new':>10}")

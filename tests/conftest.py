@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 import blender_helpers
+from core.upstream.layout import DATASETS, Upstream
 
 # --------------------------------------------------------------------------------------------
 # Blender fixtures
@@ -64,7 +65,7 @@ def upstream_dir() -> Path:
 
     if not os.environ.get(data.ENV_VAR):
         pytest.skip(f"{data.ENV_VAR} is not set (point it at a folder laid out like shared/upstream)")
-    return data.resolve_data_dir(("merl_nbrdf", "serrano2016"))
+    return data.resolve_data_dir(DATASETS)
 
 
 @pytest.fixture(scope="session")
@@ -72,7 +73,7 @@ def merl_basis(upstream_dir: Path):
     """The 5-component basis built from the 100 neural MERL reconstructions, once per session (~1 min)."""
     from core.space.basis import build_from_nbrdf
 
-    return build_from_nbrdf(upstream_dir / "merl_nbrdf")
+    return build_from_nbrdf(Upstream(upstream_dir).nbrdf_dir)
 
 
 # --------------------------------------------------------------------------------------------

@@ -9,13 +9,14 @@ from core.brdf import neural as nbrdf
 from core.space.basis import agreement
 from core.cli import main
 from core.space.pca import PAPER_AXIS_SIGNS
+from core.upstream.layout import Upstream
 
 pytestmark = pytest.mark.upstream
 
 
 @pytest.fixture(scope="module")
 def result(merl_basis, upstream_dir):
-    return agreement(merl_basis, upstream_dir / "serrano2016")
+    return agreement(merl_basis, Upstream(upstream_dir).serrano_dir)
 
 
 def test_basis_covers_the_merl_set(merl_basis):
@@ -43,7 +44,7 @@ def test_committed_axis_signs_are_the_best_ones(result):
 def test_cli_project_h5_matches_training_coordinates(merl_basis, upstream_dir, tmp_path, capsys):
     path = tmp_path / "basis.npz"
     merl_basis.save(path)
-    files = nbrdf.list_materials(upstream_dir / "merl_nbrdf")[:3]
+    files = nbrdf.list_materials(Upstream(upstream_dir).nbrdf_dir)[:3]
     assert main(["project", str(path), *map(str, files), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for f in files:
@@ -60,10 +61,10 @@ def test_streamed_fit_of_the_networks_matches_the_in_memory_fit(upstream_dir):
     from core.space.pca import PCSpace, StreamedFit, basis_cells
 
     cells = basis_cells()[::100]
-    names, values = evaluate_nbrdf_folder(upstream_dir / "merl_nbrdf", cells)
+    names, values = evaluate_nbrdf_folder(Upstream(upstream_dir).nbrdf_dir, cells)
     reference = PCSpace().fit(values, cells, names=names)
     fit = StreamedFit(cells, len(names), chunk=2500)
-    with NbrdfCells(upstream_dir / "merl_nbrdf", cells) as source:
+    with NbrdfCells(Upstream(upstream_dir).nbrdf_dir, cells) as source:
         streamed = fit_streamed(source, fit, source.names, {})
         for i, chunk in source.again(fit.chunks):
             fit.add_components(chunk, i)

@@ -53,10 +53,8 @@ CORE_ORDER = (
     ("core.__main__",),
 )
 #: Known imports against the order, each with its reason; each is removed when its cause is.
-CORE_ORDER_EXCEPTIONS = {
-    # The control space evaluates its functionals with the inverse solve's stacked evaluator; it is
-    # moving into core/perception/functionals.py, after which this line goes.
-    ("core.space.control", "core.edit.inverse"): "StackedFunctionals lives in edit/inverse.py",
+CORE_ORDER_EXCEPTIONS: dict[tuple[str, str], str] = {
+    # (importer, imported): why. None now; an entry documents a known edge against the order until it goes.
 }
 
 

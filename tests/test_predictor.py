@@ -13,6 +13,7 @@ from core.perception import predictor as P
 from core.artifact import ArtifactError
 from core.brdf.library import evaluate_at_cells
 from core.perception.ratings import ATTRIBUTES
+from core.upstream.layout import Upstream
 
 CELLS = P.statistic_cells()
 F = {name: i for i, name in enumerate(P.FEATURE_NAMES)}
@@ -273,7 +274,7 @@ def test_fit_refuses_bad_input():
 def test_refit_from_upstream_matches_committed_coefficients(merl_basis, upstream_dir):
     from core.perception.ratings import mos_from_surveys
 
-    table = mos_from_surveys(upstream_dir / "serrano2016" / "surveys")
+    table = mos_from_surveys(Upstream(upstream_dir).surveys_dir)
     model, names, x, y = P.calibrate(merl_basis, table)
     committed = P.load_default()
     assert len(names) == 82 and list(names) == committed.provenance["materials"]

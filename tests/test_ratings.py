@@ -17,6 +17,7 @@ import pytest
 from core.cli import mos as mos_cli
 from core.perception import ratings
 from core.perception.ratings import ATTRIBUTES, RatingsTable
+from core.upstream.layout import SERRANO, Upstream
 
 CONTROL = "blue-fabric_5PCs"
 FILLERS = tuple(f"9{i:02d}" for i in range(10))  # stimuli padding each survey to its 11 rated entries
@@ -446,7 +447,7 @@ def real():
 
     if not os.environ.get(data.ENV_VAR):
         pytest.skip(f"{data.ENV_VAR} is not set")
-    folder = data.resolve_data_dir(("serrano2016",)) / "serrano2016" / "surveys"
+    folder = Upstream(data.resolve_data_dir((SERRANO,))).surveys_dir
     return ratings.compute_mos(folder)
 
 

@@ -9,6 +9,7 @@ from core.perception.functionals import nested_cv_mse
 from core.upstream.published import load_published_L
 from core.perception.ratings import ATTRIBUTES, mos_from_surveys
 from core.space.build import build_human_space, stimulus_positions
+from core.upstream.layout import Upstream
 
 pytestmark = pytest.mark.upstream
 
@@ -27,8 +28,8 @@ def test_space_is_labelled_human_and_complete(space):
 def test_cross_validated_error_meets_the_bar(space, upstream_dir):
     # The CV MSE of the chosen settings, and the honest nested estimate of the whole recipe.
     assert np.all(space.functionals.cv_mse_ <= 0.03) and space.functionals.cv_mse_.mean() <= 0.018
-    mos = mos_from_surveys(upstream_dir / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
-    positions, residual = stimulus_positions(space.basis, mos.stimuli, load_published_L(upstream_dir / "serrano2016"))
+    mos = mos_from_surveys(Upstream(upstream_dir).surveys_dir).subset(attributes=ATTRIBUTES)
+    positions, residual = stimulus_positions(space.basis, mos.stimuli, load_published_L(Upstream(upstream_dir).serrano_dir))
     assert np.all(residual[:3] < 3.0), residual  # L units; PC4/PC5 agree less (see README)
     f = space.functionals
     nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers)

@@ -9,6 +9,7 @@ from pathlib import Path
 from ..edit import analytic
 from .common import (CliError, add_data_options, data_dir, in_range, load_space, not_an_input, not_inside,
                      writable_output)
+from ..upstream.layout import DATASETS, SERRANO
 
 
 def cmd_analytic_functionals(args) -> int:
@@ -24,7 +25,7 @@ def cmd_analytic_functionals(args) -> int:
             raise CliError(f"{args.library_space} is a PC basis; --library-space needs a control space")
         result = analytic.build_from_space(space, n_cells=args.cells, log=log)
     else:
-        datasets = ("serrano2016",) if args.basis else ("merl_nbrdf", "serrano2016")
+        datasets = (SERRANO,) if args.basis else DATASETS
         root = data_dir(args, datasets)
         if args.out:
             not_inside(args.out, [root / name for name in datasets], "--out")

@@ -10,6 +10,7 @@ import numpy as np
 
 from .common import (add_data_options, basis_of, data_dir, in_range, load_space, not_inside, project_file,
                      stderr_progress, writable_output)
+from ..upstream.layout import NBRDF, Upstream
 
 # The basis is fitted to the 100 neural MERL reconstructions; more components than materials say nothing.
 MAX_COMPONENTS = 100
@@ -21,10 +22,10 @@ def cmd_build_basis(args) -> int:
 
     writable_output(args.out, "--out")
     in_range(args.components, "--components", 1, MAX_COMPONENTS, integer=True)
-    root = data_dir(args, ("merl_nbrdf",))
-    not_inside(args.out, [root / "merl_nbrdf"], "--out")
+    root = data_dir(args, (NBRDF,))
+    not_inside(args.out, [Upstream(root).nbrdf_dir], "--out")
     print(f"building a {args.components}-component basis from {root / 'merl_nbrdf'}", file=sys.stderr)
-    space = build_from_nbrdf(root / "merl_nbrdf", n_components=args.components, progress=stderr_progress)
+    space = build_from_nbrdf(Upstream(root).nbrdf_dir, n_components=args.components, progress=stderr_progress)
     space.save(args.out)
     ratio = ", ".join(f"{r:.4f}" for r in space.explained_variance_ratio_)
     print(f"wrote {args.out}: {len(space.cells_)} cells, explained variance {ratio}", file=sys.stderr)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .common import CliError, add_data_options, basis_of, data_dir, load_space
+from ..upstream.layout import SERRANO, Upstream
 
 
 def cmd_compare_paper(args) -> int:
@@ -22,13 +23,13 @@ def cmd_compare_paper(args) -> int:
     space = load_space(args.space)
     if not isinstance(space, ControlSpace) or space.score_kind != "human":
         raise CliError(f"{args.space} is not a human-rated control space; build one with `python -m core build-space`")
-    root = data_dir(args, ("serrano2016",))
-    mos = mos_from_surveys(root / "serrano2016" / "surveys").subset(attributes=ATTRIBUTES)
+    root = data_dir(args, (SERRANO,))
+    mos = mos_from_surveys(Upstream(root).surveys_dir).subset(attributes=ATTRIBUTES)
     counts = mos.provenance.get("counts", {})
     n_merl = sum(s.endswith("_5PCs") for s in mos.stimuli)
     print(f"mean opinion scores: {len(mos.stimuli)} stimuli ({n_merl} MERL, {len(mos.stimuli) - n_merl} synthesized)"
           f" x {len(mos.attributes)} attributes")
-    positions, residual = stimulus_positions(space.basis, mos.stimuli, load_published_L(root / "serrano2016"))
+    positions, residual = stimulus_positions(space.basis, mos.stimuli, load_published_L(Upstream(root).serrano_dir))
     print("affine map published -> our L, RMS residual per component (L units): "
           + " ".join(f"{r:.2f}" for r in residual))
     print("fitting nested 5-fold cross-validation (hyperparameters chosen inside each outer fold) ...",
@@ -54,8 +55,8 @@ def cmd_agreement(args) -> int:
     from ..space.basis import agreement
 
     space = basis_of(load_space(args.space))
-    root = data_dir(args, ("serrano2016",))
-    result = agreement(space, root / "serrano2016")
+    root = data_dir(args, (SERRANO,))
+    result = agreement(space, Upstream(root).serrano_dir)
     if args.json:
         print(json.dumps({"materials": len(result.materials), "r2": result.r2.tolist(),
                           "best_signs": result.best_signs.tolist()}))

@@ -10,6 +10,7 @@ from ..errors import CoreError
 from ..outputs import not_an_input, not_inside, writable_output
 from ..perception import ratings
 from ..upstream import store
+from ..upstream.layout import SERRANO, Upstream
 
 
 def run_mos(args) -> int:
@@ -22,7 +23,7 @@ def run_mos(args) -> int:
         not_an_input(args.out, (args.names,), "--out")
         survey_dir = args.survey_dir
         if survey_dir is None:
-            survey_dir = store.resolve_data_dir(("serrano2016",)) / "serrano2016" / "surveys"
+            survey_dir = Upstream(store.resolve_data_dir((SERRANO,))).surveys_dir
         # Never write over the rating data the command reads: the surveys or the names.txt beside them.
         not_inside(args.out, [survey_dir], "--out")
         not_an_input(args.out, (Path(survey_dir) / "names.txt", Path(survey_dir).parent / "names.txt"), "--out")

@@ -10,6 +10,7 @@ from ..report import paper
 from ..space.control import ControlSpace
 from ..upstream.store import DataNotFoundError, resolve_data_dir
 from .common import CliError, load_space, not_an_input, not_inside, writable_output
+from ..upstream.layout import DATASETS, SERRANO, Upstream
 
 
 def cmd_report(args) -> int:
@@ -20,13 +21,13 @@ def cmd_report(args) -> int:
         not_an_input(args.out, (args.space,), "--out")
     root = None
     try:
-        root = resolve_data_dir(("serrano2016",) if args.space else ("merl_nbrdf", "serrano2016"),
+        root = resolve_data_dir((SERRANO,) if args.space else DATASETS,
                                 allow_download=args.download)
     except DataNotFoundError as exc:
         if not args.space:
             raise CliError(f"{' '.join(str(exc).split())}; or pass --space SPACE.npz") from None
     if root is not None:
-        not_inside(args.out, [root / "merl_nbrdf", root / "serrano2016"], "--out")
+        not_inside(args.out, Upstream(root).dataset_dirs(), "--out")
     if args.space:
         space = load_space(args.space)
         if not isinstance(space, ControlSpace):

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from .common import CliError, add_data_options, data_dir, load_space, not_inside, writable_output
+from ..upstream.layout import DATASETS, Upstream
 
 
 def _log(message) -> None:
@@ -18,8 +19,8 @@ def cmd_build_space(args) -> int:
     from ..space.build import build_human_space
 
     writable_output(args.out, "--out")
-    root = data_dir(args, ("merl_nbrdf", "serrano2016"))
-    not_inside(args.out, [root / "merl_nbrdf", root / "serrano2016"], "--out")
+    root = data_dir(args, DATASETS)
+    not_inside(args.out, Upstream(root).dataset_dirs(), "--out")
     space = build_human_space(root, log=_log)
     space.save(args.out)
     print(f"wrote {args.out}: {space.label}", file=sys.stderr)

@@ -16,6 +16,7 @@ from ..errors import CoreError
 from ..render import validate
 from ..space.pca import PCSpace
 from ..upstream import store
+from ..upstream.layout import NBRDF, Upstream
 
 #: The Blender side of validate: run with the bpy wheel's Python, it renders a job list with Cycles.
 RUNNER_SCRIPT = Path(__file__).resolve().parents[2] / "tools" / "validate_blender.py"
@@ -94,9 +95,9 @@ def cmd_validate(args) -> int:
     if space is None:
         from ..space.basis import build_from_nbrdf
 
-        root = store.resolve_data_dir(("merl_nbrdf",), allow_download=args.download)
+        root = store.resolve_data_dir((NBRDF,), allow_download=args.download)
         log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~1 min)")
-        space = build_from_nbrdf(root / "merl_nbrdf")
+        space = build_from_nbrdf(Upstream(root).nbrdf_dir)
         try:
             names = validate.select_materials(space.training_names_, args.materials)
         except ValueError as exc:

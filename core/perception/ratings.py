@@ -49,6 +49,7 @@ import numpy as np
 
 from ..artifact import MissingFileError, NotAFileError, parse_json, read_regular_file, write_text_atomic
 from ..errors import CoreError
+from ..upstream.layout import SURVEYS
 from .vocabulary import PAPER
 
 __all__ = [
@@ -553,8 +554,8 @@ def _resolve_survey_dir(survey_dir: str | os.PathLike) -> Path:
             raise NotAFileError(f"{folder}: is not a folder; expected the folder of survey (*.json) files")
         raise MissingFileError(f"{folder}: no such folder of surveys")
     # Accept the dataset folder too (serrano2016/), which holds surveys/ beside names.txt and attributes.txt.
-    if not any(folder.glob("*.json")) and (folder / "surveys").is_dir():
-        folder = folder / "surveys"
+    if not any(folder.glob("*.json")) and (folder / SURVEYS).is_dir():
+        folder = folder / SURVEYS
     return folder
 
 

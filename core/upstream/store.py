@@ -35,7 +35,7 @@ from pathlib import Path, PurePosixPath
 
 from ..artifact import ArtifactError, sha256_file, write_text_atomic
 from ..errors import CoreError
-from .layout import DATASETS, Upstream
+from .layout import DATASETS, NBRDF, Upstream
 
 __all__ = [
     "DATASETS",
@@ -196,7 +196,7 @@ def missing_files(data_root: str | os.PathLike, dataset: str, *, manifest=None) 
 
 
 def resolve_data_dir(
-    datasets: Iterable[str] | str = ("merl_nbrdf",),
+    datasets: Iterable[str] | str = (NBRDF,),
     *,
     allow_download: bool = False,
     cache_dir: str | os.PathLike | None = None,
