@@ -9,9 +9,9 @@ direction, so a tabulated BRDF ``f(wi, wo)`` cannot be looked up inside a node t
 a Lambertian term (Blender's Diffuse BSDF, roughness 0) plus ``n`` single-scatter GGX lobes with F = 1 of
 fixed roughness ``r_j`` (Blender's Glossy BSDF, distribution "GGX", roughness ``r_j``, so alpha = r_j^2),
 whose RGB weights ``w(cos_o)`` are read from a small lookup texture indexed by cos(theta_o) (see
-:mod:`.lut` for the file format and ``addon/nodes.py`` for the node group).
+:mod:`core.bake.lut` for the file format and ``addon/nodes.py`` for the node group).
 
-Conventions: directions are unit vectors in the local shading frame (+z normal) as in :mod:`.grid`;
+Conventions: directions are unit vectors in the local shading frame (+z normal) as in :mod:`core.brdf.grid`;
 ``wi`` is the direction towards the light, ``wo`` towards the viewer (Blender's Geometry "Incoming");
 BRDF values are linear RGB in 1/sr; weights are dimensionless colours (a diffuse weight is an albedo).
 
@@ -359,7 +359,7 @@ class BakeBasis:
 
     @classmethod
     def for_space(cls, space, **kwargs) -> "BakeBasis":
-        """A basis on the cells of a fitted :class:`.pcaspace.PCSpace` (its measured cells)."""
+        """A basis on the cells of a fitted :class:`core.space.pca.PCSpace` (its measured cells)."""
         return cls(cells=space.cells_, **kwargs)
 
     def moments(self, values: np.ndarray, mask: np.ndarray | None = None):
@@ -474,7 +474,7 @@ class Bake:
 
 
 def lut_rgba(bake: Bake) -> np.ndarray:
-    """Texture pixels (m, 1 + n, 4) float32 of a bake, RGBA with alpha 1, bottom row first (:mod:`.lut`'s layout).
+    """Texture pixels (m, 1 + n, 4) float32 of a bake, RGBA with alpha 1, bottom row first (:mod:`core.bake.lut`'s layout).
 
     This is the layout of Blender's ``Image.pixels`` (rows bottom-up, RGBA): pass ``.ravel()`` to
     ``image.pixels.foreach_set``. Row b is bin b of cos(theta_o); column 0 the diffuse colour, column j
@@ -516,7 +516,7 @@ def fit(table_or_cell_values: np.ndarray, basis: BakeBasis | None = None, measur
     """Bake a BRDF: per cos(theta_o) bin and RGB channel, NNLS weights of [diffuse, lobe_1..lobe_n].
 
     ``table_or_cell_values`` is a MERL table (90, 90, 180, 3) or (1458000, 3) in 1/sr, or its values
-    (S, 3) at ``basis.cells`` (what :meth:`.pcaspace.PCSpace.reconstruct_cells` gives on a restricted
+    (S, 3) at ``basis.cells`` (what :meth:`core.space.pca.PCSpace.reconstruct_cells` gives on a restricted
     space). Only the basis cells enter the fit; ``measured`` (a MERL-shaped or (S,) bool mask) drops
     more (then the Gram matrices are recomputed: still vectorised, a few ms slower). Values must be
     finite; negative values are fitted as given. Bins without samples copy the weights of the nearest
@@ -592,7 +592,7 @@ def _weighted_error(brdf, table_or_cell_values, basis: BakeBasis) -> tuple[float
 
 
 def restrict_space(space, cells: np.ndarray):
-    """A copy of a fitted :class:`.pcaspace.PCSpace` whose arrays hold only the given cells (flat indices).
+    """A copy of a fitted :class:`core.space.pca.PCSpace` whose arrays hold only the given cells (flat indices).
 
     Its ``reconstruct_cells`` then evaluates the BRDF at those cells only, with exactly the code of the
     full space; ``cells`` must all be cells of ``space``.
@@ -627,7 +627,7 @@ def restrict_space(space, cells: np.ndarray):
 class CoefficientBaker:
     """PC coefficients (K, 3) -> :class:`Bake`, for live editing.
 
-    ``space`` is a :class:`.pcaspace.PCSpace` (for a control space, pass ``control_space.basis``).
+    ``space`` is a :class:`core.space.pca.PCSpace` (for a control space, pass ``control_space.basis``).
     Holds a :class:`BakeBasis` on the space's cells (``basis_kwargs`` are passed to it) and the space
     restricted to the basis' subsampled cells, so a call reconstructs the BRDF at S cells instead of
     the space's million and fits it. ``baker(coefficients)`` returns the bake; ``baker.lut(coefficients)``

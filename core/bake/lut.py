@@ -1,4 +1,4 @@
-"""The lookup texture of a baked BRDF (:class:`.bake.Bake`): a small float32 OpenEXR image.
+"""The lookup texture of a baked BRDF (:class:`core.bake.lobes.Bake`): a small float32 OpenEXR image.
 
 Layout (what the node group in ``addon/nodes.py`` samples):
 
@@ -108,7 +108,7 @@ def _pixels(channels: dict, path: Path) -> np.ndarray:
 
 
 def read_lut(path: str | os.PathLike) -> Bake:
-    """Read a lookup texture written by :func:`write_lut` back into a :class:`.bake.Bake`, validating it.
+    """Read a lookup texture written by :func:`write_lut` back into a :class:`core.bake.lobes.Bake`, validating it.
 
     Raises :class:`LutError` (a ``ValueError``) naming the file when it is missing or not an EXR, has
     another kind or format version, lacks an attribute, has a size that does not match its roughness

@@ -3,7 +3,7 @@
 Conventions used throughout:
 
 - Directions are unit 3-vectors in the local shading frame with the surface normal along +z, as in
-  :mod:`.grid`. ``wi`` and ``wo`` are arrays of shape ``(N, 3)`` (a single ``(3,)`` vector is accepted
+  :mod:`core.brdf.grid`. ``wi`` and ``wo`` are arrays of shape ``(N, 3)`` (a single ``(3,)`` vector is accepted
   and treated as ``N = 1``); they are not renormalised, so pass unit vectors.
 - Angles are in radians; BRDF values are linear RGB in 1/sr, shape ``(N, 3)``, and are zero wherever
   either direction is at or below the horizon (``z <= 0``).
@@ -636,7 +636,7 @@ def tabulate(brdf, grid: Grid | None = None) -> np.ndarray:
     """The lobe ``brdf`` at every MERL cell (grid.cell_angles): float64 array (90, 90, 180, 3), linear RGB in 1/sr.
 
     ``brdf`` has ``evaluate(wi, wo)`` or is a callable ``f(wi, wo) -> (N, 3)``. ``grid`` defaults to
-    :func:`.grid.merl_grid` (any :class:`.grid.Grid` in MERL cell order works; the separable fast paths
+    :func:`core.brdf.grid.merl_grid` (any :class:`core.brdf.grid.Grid` in MERL cell order works; the separable fast paths
     are used only for the cached MERL grid). Cells where either direction is at or below the horizon are 0.
     """
     grid = merl_grid() if grid is None else grid

@@ -2,7 +2,7 @@
 
 The MERL database (Matusik et al. 2003) groups its 100 measured materials into metals, plastics,
 phenolics, acrylics, paints, metallic paints, fabrics, rubbers and ceramics. This module generates
-analytic stand-ins for each family from the lobes of :mod:`.analytic`, with physically plausible
+analytic stand-ins for each family from the lobes of :mod:`core.brdf.analytic`, with physically plausible
 parameters (diffuse albedo <= 0.9, a roughness range per family) drawn from a seeded
 ``np.random.default_rng``. It lets the project build and demonstrate a principal-component space
 with no download: the space is *not* the paper's (which is learned from measured BRDFs), only a
@@ -122,7 +122,7 @@ def make_brdf(family: str, params: dict):
     Colours are linear-RGB triples in [0, 1], widths ``alpha`` are microfacet widths (dimensionless),
     indices of refraction are relative. Keys per family (as written by :func:`procedural_library`):
 
-    - metal: ``metal`` (a key of :data:`.analytic.METALS`), ``distribution``, ``alpha``.
+    - metal: ``metal`` (a key of :data:`core.brdf.analytic.METALS`), ``distribution``, ``alpha``.
     - plastic, phenolic, acrylic, paint, rubber, ceramic: ``albedo_rgb`` under a dielectric coat
       ``coat_alpha``, ``coat_ior``, optional ``coat_tint`` (weakens the coat) and ``coat_distribution``.
     - metallic-paint: ``albedo_rgb`` plus a conductor flake lobe (``flake_metal``, ``flake_alpha``,
@@ -411,8 +411,8 @@ def evaluate_at_cells(materials, cells, progress: Callable[[int, int, str], None
     """Reflectance of ``materials`` at the MERL cells ``cells``: float32 array (n, len(cells), 3), RGB in 1/sr.
 
     ``materials`` is a sequence of :class:`LibraryMaterial` or of bare lobes (anything with
-    ``evaluate(wi, wo)``); ``cells`` are flat MERL indices (e.g. :func:`.pcaspace.basis_cells`), evaluated
-    at the directions of :func:`.grid.merl_grid`. Values equal ``analytic.tabulate(brdf)`` at those cells
+    ``evaluate(wi, wo)``); ``cells`` are flat MERL indices (e.g. :func:`core.space.pca.basis_cells`), evaluated
+    at the directions of :func:`core.brdf.grid.merl_grid`. Values equal ``analytic.tabulate(brdf)`` at those cells
     after the float32 cast (the same separable formulas restricted to the cells; measured 0.1-0.2 s CPU
     per material at the ~1.05M basis cells, ~11 s for the default library, against ~0.3 s per full
     table); unknown lobes fall back to their ``evaluate``. Cells with a direction at or below the

@@ -4,7 +4,7 @@ The paper fits its rated materials to an analytic model and trains new functiona
 parameters to the same mean opinion scores. Here two models are fitted:
 
 - ``beckmann``: ``f = kd / pi + ks D(h) G2(wi, wo) / (4 cos_i cos_o)``, isotropic Beckmann ``D`` of width
-  ``A``, height-correlated Smith ``G2`` (:mod:`.analytic`) and no Fresnel term (``ks`` absorbs its mean).
+  ``A``, height-correlated Smith ``G2`` (:mod:`core.brdf.analytic`) and no Fresnel term (``ks`` absorbs its mean).
   Parameters ``kd`` (linear RGB albedo in [0, 1]), ``ks`` in [0, 1], ``A`` in [0.003, 1].
 - ``principled``: Blender's Principled BSDF approximated as a Lambertian diffuse plus one GGX lobe with
   Schlick's Fresnel, blended by ``metallic`` as Blender does: ``f = (1 - m) C / pi + F(wi.h) D G2 /
@@ -15,7 +15,7 @@ parameters to the same mean opinion scores. Here two models are fitted:
   sheen, coat and transmission.
 
 Fits minimise the log-relative residual ``log(f c + eps) - log(rho c + eps)`` (``c = cos_i cos_o``,
-``eps`` of :mod:`.pcaspace`, the mapping the PC space itself uses, so a peak and a diffuse floor weigh
+``eps`` of :mod:`core.space.pca`, the mapping the PC space itself uses, so a peak and a diffuse floor weigh
 alike) or the cosine-weighted residual ``(f - rho) c`` at a fixed, seeded subsample of the basis cells
 (grazing cells with ``c < 0.01`` left out), by ``scipy.optimize.least_squares`` within the parameter
 bounds, started from the best of bounded linear fits over a grid of roughnesses (and, for Principled,
@@ -27,7 +27,7 @@ in [0, 1]. Chromaticity stays out, as in the paper's PC space (Sec. 5.1: functio
 reflectance, colour is edited apart): an edit rescales the colour, so its hue and saturation are kept.
 
 :class:`ParameterSpace` (and :class:`PrincipledSpace`) evaluates and inverts these functionals inside the
-box of fitted feature ranges, reusing :func:`core.edit.inverse.solve` with the box as a :class:`.hull.Hull`,
+box of fitted feature ranges, reusing :func:`core.edit.inverse.solve` with the box as a :class:`core.space.hull.Hull`,
 so an ordinary Principled BSDF can be driven by perceptual sliders without baking a BRDF.
 
 Never imports bpy.
@@ -484,7 +484,7 @@ class ParameterSpace:
         """Parameters reaching attribute ``targets`` ({name: value in [0, 1]}) nearest to ``params``.
 
         The inverse solve of :func:`core.edit.inverse.solve` in feature space, the box of fitted ranges as a
-        :class:`.hull.Hull` (its corners) so the functionals are never extrapolated; ``hold`` keeps
+        :class:`core.space.hull.Hull` (its corners) so the functionals are never extrapolated; ``hold`` keeps
         other attributes ({name: weight}). Colours keep their chromaticity. Returns the same type as
         ``params`` (dict or vector).
         """
@@ -647,7 +647,7 @@ def stimulus_values(basis, stimuli, published: dict, cells) -> np.ndarray:
 def build_from_upstream(root, basis=None, log=print, n_cells: int = N_FIT_CELLS) -> AnalyticFunctionals:
     """Fit the 346 rated stimuli of Serrano et al. to both models and train functionals on their MOS.
 
-    ``root`` holds ``serrano2016`` (and ``merl_nbrdf`` when ``basis``, a :class:`.pcaspace.PCSpace` of the
+    ``root`` holds ``serrano2016`` (and ``merl_nbrdf`` when ``basis``, a :class:`core.space.pca.PCSpace` of the
     neural MERL reconstructions, is not given). The PC-space functionals are trained on the same scores
     (stimulus positions as in :func:`core.space.build.stimulus_positions`) for the CV table.
     """

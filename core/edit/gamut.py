@@ -124,7 +124,7 @@ def _project(A, b, x0, start=None) -> np.ndarray | None:
 def gamut_map(space: ControlSpace, x0, attribute: str, target_set) -> GamutResult:
     """Move coordinates ``x0`` (5,) into ``target_set`` keeping ``attribute`` fixed (module docstring).
 
-    ``target_set``: a :class:`Box` or a :class:`.hull.Hull` of reproducible materials' coordinates, in
+    ``target_set``: a :class:`Box` or a :class:`core.space.hull.Hull` of reproducible materials' coordinates, in
     control-space coordinates (L / 100). Returns a :class:`GamutResult`: the mapped ``x``, whether it is
     inside, the held attribute before and after (normalised [0, 1] scale, ``drift = after - before``).
     Raises ``ValueError`` when the target set does not meet the space's hull.

@@ -4,29 +4,29 @@ The add-on reads a material's Principled BSDF inputs (:class:`PrincipledInputs`)
 turns them into a starting point of a control space and a figure the artist can read:
 
 1. :class:`PrincipledBRDF` evaluates the inputs as a BRDF (1/sr, linear Rec.709 RGB, local frame with +z the
-   normal, as in :mod:`.analytic`) at the space's basis cells. The model extends the core's two-lobe
-   Principled model (:class:`.analytic_space.PrincipledModel`: diffuse plus one GGX lobe with Schlick's
+   normal, as in :mod:`core.brdf.analytic`) at the space's basis cells. The model extends the core's two-lobe
+   Principled model (:class:`core.edit.analytic.PrincipledModel`: diffuse plus one GGX lobe with Schlick's
    Fresnel, blended by metallic) with Blender 4+'s IOR, specular tint, coat and sheen, built from the lobes
-   of :mod:`.analytic`:
+   of :mod:`core.brdf.analytic`:
 
    - dielectric: a Lambertian base colour under a GGX specular layer with Schlick ``F0 = ((ior - 1) /
      (ior + 1))^2 * 2 * specular * specular_tint`` (Blender's "Specular IOR Level" 0.5 leaves the IOR's
-     F0, 1 doubles it), energy-coupled by the layer's albedo (:class:`.analytic.Coated`);
+     F0, 1 doubles it), energy-coupled by the layer's albedo (:class:`core.brdf.analytic.Coated`);
    - metal: a GGX lobe with Schlick's Fresnel of ``F0 = base colour`` (Blender's F82 edge tint is left
      out); the two blended by ``metallic``; ``alpha = roughness^2`` for both;
    - coat: a GGX dielectric of ``coat_ior`` and ``coat_roughness^2`` weighted by ``coat_weight``, over the
      base, which it attenuates by ``(1 - w E(cos_i)) (1 - w E(cos_o))`` (``E`` the coat's directional
      albedo) and tints by ``mix(1, coat_tint, w)`` (Blender's angle-dependent absorption is left out);
-   - sheen: a Charlie sheen lobe (:class:`.analytic.Sheen`) of ``sheen_roughness`` and colour
+   - sheen: a Charlie sheen lobe (:class:`core.brdf.analytic.Sheen`) of ``sheen_roughness`` and colour
      ``sheen_weight * sheen_tint`` added on top; the base is not dimmed under it (the sheen's albedo is
      small, under 0.2 for a white tint).
 
    Left out: subsurface, transmission, anisotropy, thin film, emission and alpha (a BRDF table has none).
    Roughness below :data:`MIN_ROUGHNESS` is raised to it (a perfect mirror cannot be tabulated) and said so.
-2. The basis projects the values to coefficients (:meth:`.pcaspace.PCSpace.project`); their control-space
+2. The basis projects the values to coefficients (:meth:`core.space.pca.PCSpace.project`); their control-space
    coordinates (the five L / 100) are moved to the nearest point inside the hull of real materials
-   (:meth:`.hull.Hull.project_inside`), keeping each component's a and b: the start.
-3. The match figure: a small numpy reference render (:func:`.render.render`, :data:`MATCH_SIZE` pixels
+   (:meth:`core.space.hull.Hull.project_inside`), keeping each component's a and b: the start.
+3. The match figure: a small numpy reference render (:func:`core.render.reference.render`, :data:`MATCH_SIZE` pixels
    square) of the sphere under :func:`studio_environment`, once with the Principled BRDF itself and once
    with the start's reconstructed table; the mean CIEDE2000 over the sphere (silhouette pixels dropped),
    both images exposed alike so the brighter's 99th-percentile luminance is 1 (:func:`mean_delta_e`).
@@ -207,7 +207,7 @@ class PrincipledBRDF:
 
 
 def studio_environment(height: int = MATCH_LIGHTING_HEIGHT) -> np.ndarray:
-    """A small synthetic studio (height, 2 height, 3), linear RGB, Blender's equirectangular mapping (:mod:`.hdri`).
+    """A small synthetic studio (height, 2 height, 3), linear RGB, Blender's equirectangular mapping (:mod:`core.render.hdri`).
 
     A dim grey sky brightening to the zenith, a darker floor, a warm key light (a soft disc of 25 degrees
     radius, upper left of the camera at -y) and a cool, weaker rim light behind: enough structure to show

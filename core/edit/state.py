@@ -16,7 +16,7 @@ alone does not keep the luminance: L fixes the luminance of each component's coe
 geometric mean over the channels of the log-relative mapping, and the reflectance is the exponential of
 that mapping, so spreading the channels apart raises the luminance and greying them lowers it (on the
 built-in red-fabric saturation 0 gave 0.72x, 1.5 gave 1.45x). :func:`colour_adjusted` therefore follows
-the chroma rotation with a per-channel reflectance scale (:meth:`.pcaspace.PCSpace.scale_reflectance`,
+the chroma rotation with a per-channel reflectance scale (:meth:`core.space.pca.PCSpace.scale_reflectance`,
 re-projected, a few fixed-point rounds) that brings each channel's direction-averaged reflectance to
 the new chromaticity at the old luminance times ``lightness``. Per-channel factors rather than one
 factor hold the chromaticity where the log mapping compresses dark channels (its epsilon), and they
@@ -121,7 +121,7 @@ def mean_reflectance(basis, coefficients: np.ndarray, stride: int = LIVE_STRIDE)
     cell (the valid ones), each weighted by its measure (:func:`cell_measure`): what a uniformly lit
     object reflects, on average, towards every view.
 
-    Its luminance (:data:`.colour.RGB_TO_XYZ` row 1) is what the colour controls keep or scale, its
+    Its luminance (:data:`core.brdf.colour.RGB_TO_XYZ` row 1) is what the colour controls keep or scale, its
     channel ratios the chromaticity they set.
     """
     rows = slice(None, None, int(stride))
@@ -156,8 +156,8 @@ def adjust_lightness(basis, lab: np.ndarray, lightness: float = 1.0, stride: int
     """Per-PC Lab (K, 3) of the BRDF of ``lab`` with its luminance times ``lightness`` (> 0; 1 keeps it)
     and its chromaticity kept (every channel's direction-averaged reflectance times ``lightness``).
 
-    ``basis`` is the :class:`.pcaspace.PCSpace` ``lab`` lives in; ``stride`` as
-    :meth:`.pcaspace.PCSpace.scale_reflectance`.
+    ``basis`` is the :class:`core.space.pca.PCSpace` ``lab`` lives in; ``stride`` as
+    :meth:`core.space.pca.PCSpace.scale_reflectance`.
     """
     return colour_adjusted(basis, lab, lightness=lightness, stride=stride)
 

@@ -5,9 +5,9 @@ It computes, for each pixel, the radiance that Cycles computes for the scene tha
 
     L_o(x, wo) = sum over environment pixels e of  L_env(e) f(wi_e, wo) max(cos theta_e, 0) dOmega_e
 
-where ``wi_e`` is the direction of pixel ``e`` (:func:`.hdri.pixel_directions`) and ``dOmega_e`` its
+where ``wi_e`` is the direction of pixel ``e`` (:func:`core.render.hdri.pixel_directions`) and ``dOmega_e`` its
 solid angle, both in the world frame, taken to the local shading frame (+z along the surface normal,
-as in :mod:`.grid` and :mod:`.analytic`) for the BRDF ``f(wi, wo) -> (N, 3)`` in 1/sr. The object is
+as in :mod:`core.brdf.grid` and :mod:`core.brdf.analytic`) for the BRDF ``f(wi, wo) -> (N, 3)`` in 1/sr. The object is
 convex, so the environment is never occluded and there are no interreflections: one bounce is exact.
 
 Scene and units (shared with addon/render_scene.py; see :class:`Camera` for the camera):
@@ -15,7 +15,7 @@ Scene and units (shared with addon/render_scene.py; see :class:`Camera` for the 
 - World: Blender's, z-up. The sphere has radius 1 at the origin; the plane is a square of side
   ``plane_size`` through the origin whose normal is tilted ``plane_tilt`` radians from the camera
   towards +z (``n = (0, -cos t, sin t)``), for Fresnel checks at a known view angle.
-- Environment: Cycles' equirectangular mapping (:mod:`.hdri`), Background strength 1, so the output
+- Environment: Cycles' equirectangular mapping (:mod:`core.render.hdri`), Background strength 1, so the output
   is linear Rec.709 radiance in the units of the environment image: what Cycles writes to an EXR
   with view transform "Standard", exposure 0, look None (the view transform never touches EXR data).
 - Pixels outside the object show the full-resolution environment in the camera ray's direction, as
@@ -186,7 +186,7 @@ def _evaluator(brdf):
 class MerlBRDF:
     """A MERL table (90, 90, 180, C) as a BRDF callable ``f(wi, wo) -> (N, C)`` (1/sr), nearest cell.
 
-    The same cells as :func:`.grid.lookup`, with the Rusinkiewicz angles computed from dot products
+    The same cells as :func:`core.brdf.grid.lookup`, with the Rusinkiewicz angles computed from dot products
     (theta_h from h_z, theta_d from wi.h, phi_d from wi's coordinates in the half vector's frame)
     instead of two rotations by trigonometric angles: about twice as fast, and equal to it except
     where a direction lies within float64 rounding of a cell edge.
@@ -320,7 +320,7 @@ def render(
     """Render the object with BRDF ``brdf`` lit by the equirectangular environment ``env`` (H, 2H, 3).
 
     ``brdf``: ``f(wi, wo) -> (N, 3)`` in 1/sr in the local shading frame, or a lobe with ``evaluate``
-    (e.g. :class:`.analytic.Microfacet`); :func:`merl_brdf` wraps a MERL table. ``lighting_height``:
+    (e.g. :class:`core.brdf.analytic.Microfacet`); :func:`merl_brdf` wraps a MERL table. ``lighting_height``:
     rows of the box-filtered environment used for the lighting quadrature (a divisor of H; None for
     full resolution; see the module docstring for what each roughness needs). ``background``: show the
     full-resolution environment outside the object (else 0 there). Returns a :class:`Render`.

@@ -1,7 +1,7 @@
 """The headless demo: ``python -m core demo --out DIR [--seed 2016] [--quick]``.
 
 It needs no network and no data directory. It builds a 5-component log-relative PC space
-(:class:`.pcaspace.PCSpace`) from the procedural analytic library of :mod:`.library`, then writes to
+(:class:`core.space.pca.PCSpace`) from the procedural analytic library of :mod:`core.brdf.library`, then writes to
 ``DIR`` (created if missing; every file written atomically):
 
 - ``summary.json``: ``{"kind": "demo-summary", "format_version": 1, ...}`` with the library, the
@@ -12,7 +12,7 @@ It needs no network and no data directory. It builds a 5-component log-relative 
 Because the space is learned from analytic stand-ins rather than the MERL measurements, its axes and
 coordinates are *not* the paper's; the demo shows the pipeline, not the published results.
 
-Cells: the basis cells of :func:`.pcaspace.basis_cells` (both elevations below 87 degrees), thinned in
+Cells: the basis cells of :func:`core.space.pca.basis_cells` (both elevations below 87 degrees), thinned in
 phi_d by :data:`PHI_STRIDE` (every 2nd phi_d column, i.e. 2-degree steps; :data:`QUICK_PHI_STRIDE` = 6
 with ``--quick``). Isotropic analytic BRDFs vary smoothly in phi_d: with the default library the
 explained-variance ratios agree with the unthinned grid to four decimals, at under half the time.

@@ -217,7 +217,7 @@ def build_from_nbrdf(
 ) -> PCSpace:
     """Learn the PC space from the neural MERL reconstructions in ``folder`` (a ``merl_nbrdf`` directory).
 
-    Streamed (:class:`.pcaspace.StreamedFit`): the networks are evaluated chunk by chunk of cells and
+    Streamed (:class:`core.space.pca.StreamedFit`): the networks are evaluated chunk by chunk of cells and
     never held at all cells at once. ``progress(done, total, label)`` is called after each chunk of
     each of the two passes (``total`` counts both).
     """

@@ -256,7 +256,7 @@ class PCSpace:
         """Coefficients (K, 3) of the BRDF of ``coefficients`` (K, 3) with its reflectance times ``factor``.
 
         ``factor``: one number, or one per colour channel (3,) (R, G, B), which scales each channel's
-        reflectance separately (the colour controls of :mod:`.editing` use that to hold chromaticity).
+        reflectance separately (the colour controls of :mod:`core.edit.state` use that to hold chromaticity).
 
         Multiplying the BRDF at every angle is what lightening or darkening a paint does: the finish
         stays, the reflected light scales. The log-relative mapping is not linear in the BRDF, so the
