@@ -191,6 +191,9 @@ def main(argv=None) -> int:
     log(f"{space.label}: {len(space.library_names)} materials, {args.steps} steps per path, solved {mode}")
     started = time.process_time()
 
+    ratings = space.provenance.get("ratings", {})
+    log(f"functionals trained on {ratings.get('training', ratings.get('stimuli', '?'))}; CV MSE mean "
+        f"{space.functionals.cv_mse_.mean():.4f} (in units of: {ratings.get('functional_scale', 'the score')})")
     grads = gradients(space)
     log("\n|grad| of the normalised functionals at the library materials (median; fraction under 0.1 x median):")
     log("  " + ", ".join(f"{a} {g['median']:.3f}/{g['plateau_fraction']:.2f}" for a, g in grads.items()))

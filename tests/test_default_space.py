@@ -96,6 +96,68 @@ def test_metallic_is_not_flat_over_the_fabrics(default_space):
     assert "logit" in default_space.provenance["ratings"]["functional_scale"]
 
 
+def test_the_fig1_demo_path_moves_in_even_steps(default_space):
+    # Issue 13's goal for the demo (addon/demo.py: red-fabric, metallic from its value to 0.9 in 4 equal
+    # steps, each solved from the start): the largest coordinate step at most twice the median. Fitted
+    # on the library alone the metallic functional stayed flat over the fabric cluster and the first
+    # step was 2.63 times the median; with the mixtures it is 1.23 (benchmarks/bench_uniformity.py).
+    from core.edit.state import slider_path
+
+    i = default_space.library_index("red-fabric")
+    lab = default_space.basis.to_lab(default_space.library_coefficients[i])
+    k = default_space.attributes.index("metallic")
+    v0 = float(np.clip(default_space.attribute_values(coordinates(lab))[k], 0.0, 1.0))
+    outcomes = slider_path(default_space, lab, "metallic", np.linspace(v0, 0.9, 5)[1:])
+    xs = coordinates(np.stack([lab] + [o.lab for o in outcomes]))
+    steps = np.linalg.norm(np.diff(xs, axis=0), axis=1)
+    assert outcomes[-1].reached and steps.max() <= 2.0 * np.median(steps)
+
+
+def test_functionals_are_trained_on_the_library_and_its_mixtures(default_space):
+    # The provenance says what the functionals saw; the mixtures fill the gaps between the library's
+    # clusters, so the functionals still pass near the library's own (logit) scores there.
+    from core.brdf.library import evaluate_at_cells, procedural_library
+    from core.perception.predictor import load_default, statistic_cells
+    from core.space.build import N_EXTENDED
+
+    ratings = default_space.provenance["ratings"]
+    assert ratings["stimuli"] == 100 + 2 * N_EXTENDED and "convex combinations" in ratings["training"]
+    cells = statistic_cells()
+    logits = load_default().linear_scores_brdf(evaluate_at_cells(procedural_library(), cells), cells)
+    fitted = default_space.functionals.predict(coordinates(default_space.basis.to_lab(default_space.library_coefficients)))
+    # RMS residual per attribute against the spread of the scores: the fit explains most of it.
+    rms = np.sqrt(np.mean((fitted - logits) ** 2, axis=0))
+    assert np.all(rms < 0.5 * logits.std(axis=0))
+
+
+def test_default_mixtures_are_convex_and_reproducible():
+    from core.space.build import default_mixtures
+    from core.space.hull import Hull
+
+    points = np.random.default_rng(0).normal(size=(30, 3))
+    indices, weights = default_mixtures(Hull(points), 40, seed=5)
+    assert indices.shape == weights.shape == (80, 3)
+    assert np.all(weights >= 0) and np.allclose(weights.sum(axis=1), 1.0)
+    assert indices.min() >= 0 and indices.max() < 30
+    pairs = indices[40:]
+    assert np.all(pairs[:, 0] != pairs[:, 1]) and np.all(weights[40:, 2] == 0)
+    again = default_mixtures(Hull(points), 40, seed=5)
+    np.testing.assert_array_equal(again[0], indices)
+    np.testing.assert_array_equal(again[1], weights)
+
+
+def test_mixed_brdfs_are_the_weighted_sums():
+    from core.space.build import mixed_brdfs
+
+    rng = np.random.default_rng(3)
+    values = rng.random((6, 40, 3)).astype(np.float32)
+    indices = np.array([[0, 1, 2], [5, 4, 3]])
+    weights = np.array([[0.2, 0.3, 0.5], [1.0, 0.0, 0.0]])
+    mixed = mixed_brdfs(values, indices, weights)
+    np.testing.assert_allclose(mixed, np.einsum("bk,bknc->bnc", weights, values[indices]), rtol=1e-6)
+    assert mixed.dtype == np.float32
+
+
 def test_every_library_material_is_inside_the_hull(default_space):
     # The hull is that of the library's coordinates, so each lies inside or on a facet. 1e-9 (in x, L / 100)
     # is far above the float64 rounding of Qhull's planes (~1e-15) and far below any real distance.

@@ -516,8 +516,8 @@ class AttributePredictor:
         whole calibration range where the sigmoid flattens out at low and high scores (every library
         fabric sits at a metallic logit of -2.4 to -2.9, where the sigmoid's slope is under a tenth of
         its maximum). The built-in space fits its functionals on this scale
-        (:func:`.spaces.build_default_space`); the sliders' min-max normalisation is monotone in it,
-        hence in the predicted score.
+        (:func:`core.space.build.build_default_space`); the sliders' min-max normalisation is monotone
+        in it, hence in the predicted score.
         """
         x = np.asarray(statistics, dtype=np.float64)
         if x.shape[-1:] != (len(self.feature_names),) or x.ndim not in (1, 2):

@@ -175,14 +175,20 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
 
 
 DEFAULT_SEED = 2016
+# The built-in space's training mixtures are projected over every 8th basis cell: their coordinates
+# were within 1.6e-4 (L / 100; median 6e-5) of the all-cell projection on the default library, far
+# below a slider step (~0.2), at an eighth of the cost (600 mixtures at every cell took ~40 s).
+MIXTURE_STRIDE = 8
 
 
 def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSpace:
     """The embedded default: works offline from the committed code and predictor coefficients alone.
 
-    Basis of the procedural analytic library (:mod:`.library`); attribute scores PREDICTED from each
-    BRDF by the shipped predictor (:mod:`.predictor`), never human ratings; functionals trained on them;
-    hull of the library. Deterministic for a given seed on a given machine.
+    Basis of the procedural analytic library (:mod:`core.brdf.library`); attribute scores PREDICTED
+    from each BRDF by the shipped predictor (:mod:`core.perception.predictor`), never human ratings;
+    functionals trained on them, at the library materials and at ``2 N_EXTENDED`` mixtures of them
+    (:func:`default_mixtures`), each scored from its own BRDF; hull of the library. Deterministic for
+    a given seed on a given machine.
     """
     from ..brdf.library import evaluate_at_cells, procedural_library
     from ..perception.predictor import load_default, statistic_cells
@@ -199,8 +205,20 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     with one_blas_thread(), StreamedValues(evaluate, len(materials)) as source:
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
                                                   "n_materials": len(names)})
-        for i, values in source.again(fit.chunks):
-            fit.add_components(values, i)
+        x = coordinates(basis.to_lab(basis.training_coefficients_))
+        hull = Hull(x)
+        indices, weights = default_mixtures(hull, N_EXTENDED, seed)
+        # Pass 2: the components and the projections of the mixtures, chunk by chunk, over every
+        # MIXTURE_STRIDE-th cell (the sums scaled to all cells).
+        sums = np.zeros((len(indices), 3, basis.n_components))
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for i, values in source.again(fit.chunks):
+                fit.add_components(values, i)
+                rows = fit.chunks[i]
+                sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
+                sums += MIXTURE_STRIDE * mixture_sums(basis, values[:, ::MIXTURE_STRIDE], sparse, indices, weights,
+                                                      pool=pool)
+    mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
     predictor = load_default()
     log(f"scores {predictor.label}")
     # The functionals learn the predictor's linear score (the logit of the predicted score), not the
@@ -208,25 +226,67 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # squashed scores inherited plateaus (|grad metallic| 0.011-0.055 over the whole fabric cluster,
     # against 0.29 for the library median). The sliders normalise the functionals over the hull, a
     # monotone map, so slider order and direction are those of the predicted scores.
+    # They learn it at mixtures of the library too, not at the library alone: its families are
+    # clusters (the nearest material with a normalised metallic over 0.1 was 0.94 from red-fabric),
+    # and across the gaps the normalised RBF network, fitted on the clusters only, stayed at each
+    # cluster's value and then rose steeply (metallic |grad| 0.18 at red-fabric, 1.5 mid-path): the
+    # Fig. 1 demo's first step was 2.6 times the median. A convex combination of BRDFs is a BRDF, so
+    # the predictor scores the gaps from their own BRDFs (benchmarks/bench_uniformity.py).
     # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
     read = np.intersect1d(cells, statistic_cells())
-    scores = predictor.linear_scores_brdf(evaluate_at_cells(materials, read), read)
-    x = coordinates(basis.to_lab(basis.training_coefficients_))
-    log("fitting 14 RBF functionals on the predicted scores' logits")
-    functionals = AttributeFunctionals(random_state=0).fit(x, scores, ATTRIBUTES)
-    hull = Hull(x)
+    library_values = evaluate_at_cells(materials, read)
+    mixed_values = mixed_brdfs(library_values, indices, weights)
+    scores = predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
+    log(f"fitting 14 RBF functionals on the predicted scores' logits of {len(names)} materials and "
+        f"{len(indices)} mixtures")
+    functionals = AttributeFunctionals(random_state=0).fit(np.vstack([x, mixed_x]), scores, ATTRIBUTES)
     functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Built-in library",
         "scores": "predicted",
-        "ratings": {"source": predictor.label, "stimuli": len(names),
-                    "functional_scale": "logit of the predicted score (the predictor's linear score)"},
+        "ratings": {"source": predictor.label, "stimuli": len(names) + len(indices),
+                    "functional_scale": "logit of the predicted score (the predictor's linear score)",
+                    "training": f"{len(names)} library materials and {len(indices)} convex combinations of "
+                                f"them ({N_EXTENDED} of three nearest as in Sec. 3.2, {N_EXTENDED} of two at "
+                                "random), each scored by the predictor from its BRDF"},
         "families": sorted({m.family for m in materials}),
         "seed": seed,
     }
     # No timings in the provenance: the artefact must be reproducible bit for bit.
     log(f"built in {time.perf_counter() - started:.1f} s")
     return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
+
+
+def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray]:
+    """Which library materials the built-in space's ``2 n`` training mixtures mix, and how: (2n, 3), (2n, 3).
+
+    ``n`` as in Sec. 3.2 (:func:`extension_mixtures`: the three materials nearest a uniform sample of
+    ``hull``), which stay near the library's clusters, and ``n`` of two distinct materials drawn at
+    random with a uniform weight (third index repeated, weight 0), which span the gaps between
+    clusters that slider edits cross. ``hull.points_`` are the library's coordinates.
+    """
+    indices, weights = extension_mixtures(hull, n, seed)
+    rng = np.random.default_rng([seed, 2])  # a stream of its own: the Sec. 3.2 draws stay as they were
+    m = len(hull.points_)
+    first = rng.integers(0, m, n)
+    second = (first + rng.integers(1, m, n)) % m  # never the first
+    t = rng.random(n)
+    pairs = np.column_stack([first, second, first])
+    return (np.vstack([indices, pairs]),
+            np.vstack([weights, np.column_stack([1.0 - t, t, np.zeros(n)])]))
+
+
+def mixed_brdfs(values: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The mixed BRDFs (m, N, 3) of ``weights`` (m, k) of ``values[indices]`` (values (n, N, 3) in 1/sr).
+
+    Mixed in float32 as :func:`mixture_sums` mixes them before projecting, for the few thousand
+    cells the predictor reads.
+    """
+    w = np.asarray(weights).astype(np.float32)[:, :, None, None]
+    mixed = values[indices[:, 0]] * w[:, 0]
+    for j in range(1, indices.shape[1]):
+        mixed += values[indices[:, j]] * w[:, j]
+    return mixed
 
 
 def default_space_path(folder: str | Path) -> Path:
@@ -246,7 +306,7 @@ def default_space_path(folder: str | Path) -> Path:
 
 
 def load_or_build_default(folder: str | Path, log: Log = print) -> ControlSpace:
-    """The default space from the cache in ``folder``, built (about half a minute) and cached when missing."""
+    """The default space from the cache in ``folder``, built (under a minute of CPU) and cached when missing."""
     from ..artifact import ArtifactError
 
     path = default_space_path(folder)
