@@ -18,6 +18,7 @@
    mean CIEDE2000 (:func:`core.render.imagediff.ciede2000`, one exposure per path: the start's) over the
    eroded sphere between consecutive renders; evenness = coefficient of variation (std / mean) of the
    step sizes. Reported: both CVs and the fraction of paths where the attribute path is more even.
+   The demo path's 4 steps are rendered and measured the same way.
 3. Gradients: |grad| of each normalised functional at each library material, the library median
    and the fraction of materials below a tenth of it (plateaus).
 
@@ -109,14 +110,34 @@ def cv(steps: np.ndarray) -> float:
     return float(np.std(steps) / mean) if mean > 0 else float("inf")
 
 
+def courtyard(log) -> np.ndarray | None:
+    """The bundled courtyard HDRI (H, W, 3), or None (said in the log) without the bpy wheel."""
+    found = [p for p in hdri.bundled_hdris() if p.stem == "courtyard"]
+    if not found:
+        log("  no bundled courtyard HDRI (the bpy wheel is not installed): renders skipped")
+        return None
+    return hdri.read_exr(found[0])
+
+
+def demo_perceptual(space: ControlSpace, chained: bool, resolution: int, log) -> list[float] | None:
+    """Mean CIEDE2000 (4,) between the consecutive renders of the Fig. 1 demo path (as in :func:`fig10`)."""
+    name = DEMO[space.score_kind]
+    env = courtyard(log) if name in space.library_names else None
+    if env is None:
+        return None
+    _, labs, _ = path_states(space, space.library_index(name), "metallic", 0.9, 4, chained)
+    camera = Camera(width=resolution, height=resolution)
+    images = [_render(space, lab, env, camera) for lab in labs]
+    mask = imagediff.erode(render_mask(camera), 1)
+    return perceptual_steps(space, images, mask, imagediff.exposure_scale(images[0], mask)).round(3).tolist()
+
+
 def fig10(space: ControlSpace, paths: list[dict], n: int, sample: int, resolution: int, seed: int, chained: bool,
           log) -> list[dict]:
     """Part 2: attribute path vs linear PC interpolation between the same end points, in CIEDE2000 steps."""
-    courtyard = [p for p in hdri.bundled_hdris() if p.stem == "courtyard"]
-    if not courtyard:
-        log("  no bundled courtyard HDRI (the bpy wheel is not installed): Fig. 10 comparison skipped")
+    env = courtyard(log)
+    if env is None:
         return []
-    env = hdri.read_exr(courtyard[0])
     camera = Camera(width=resolution, height=resolution)
     candidates = [p for p in paths if not p.get("skipped")]
     rng = np.random.default_rng(seed)
@@ -202,6 +223,12 @@ def main(argv=None) -> int:
     if demo:
         log(f"\nFig. 1 demo path ({demo['material']}, metallic {demo['start']:.3f} -> 0.9 in 4 steps): "
             f"steps {demo['steps']}, largest / median {demo['ratio']:.2f}, reached {demo['reached']}")
+        if args.sample > 0:
+            demo["ciede2000"] = demo_perceptual(space, args.chained, args.resolution, log)
+            if demo["ciede2000"]:
+                de = np.array(demo["ciede2000"])
+                log(f"  its CIEDE2000 steps ({args.resolution} px renders): {demo['ciede2000']}, largest / median "
+                    f"{de.max() / np.median(de):.2f}, CV {cv(de):.3f}")
 
     log("\ncoordinate steps:")
     paths = coordinate_steps(space, args.steps, args.chained, args.limit, log, args.every)
