@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Cycles renders for ``python -m core validate``: the baked node group and the Principled baseline.
 
-The core (``core/render/validate.py``, no bpy) writes a job list (JSON, kind
+The core (``core/render/validate/``, no bpy) writes a job list (JSON, kind
 ``perceptual-materials-validation-jobs``) and runs ``tools/validate_blender.py`` on it, which calls
 :func:`render_jobs` here. Each job names an HDRI, a material -- a lookup texture written by
 ``core.bake.lut.write_lut`` (``"lut"``) or Principled parameters from ``core.bake.lobes.fit_principled``

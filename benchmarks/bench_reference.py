@@ -36,7 +36,7 @@ from core.render import hdri
 from core.render import imagediff  # noqa: E402
 from core.render import reference as render_mod  # noqa: E402
 from core.render import validate as v  # noqa: E402
-from core.render.validate import _directions, _frames, _Pyramid, _row_solid_angles  # noqa: E402,F401
+from core.render.validate.quadrature import _directions, _frames, _Pyramid, _row_solid_angles  # noqa: E402,F401
 from core.upstream.layout import NBRDF, Upstream  # noqa: E402
 
 BASE_HEIGHT, CONE = v.BASE_HEIGHT, v.CONE

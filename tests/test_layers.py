@@ -242,9 +242,10 @@ def _cycle_report(graph: Graph, knots) -> str:
 def test_the_graph_sees_the_imports_it_must(graph):
     """The reader resolves what the checks rely on: relative, lazy, ``from . import`` and root-package imports."""
     assert "core.cli" in graph.edges["core.__main__"]  # from .cli import main
-    assert "core.render.hdri" in graph.edges["core.render.validate"]  # from . import hdri
-    assert "core.bake.lobes" in graph.edges["core.render.validate"]  # from ..bake.lobes import ...
-    assert "core.bake.lut" in graph.edges["core.render.validate"]  # inside validate()
+    assert "core.render.hdri" in graph.edges["core.render.validate.quadrature"]  # from .. import hdri
+    assert "core.bake.lobes" in graph.edges["core.render.validate.quadrature"]  # from ...bake.lobes import ...
+    assert "core.bake.lut" in graph.edges["core.render.validate.sweep"]  # inside validate()
+    assert "core.render.validate.sweep" in graph.edges["core.render.validate"]  # from .sweep import ...
     assert "core" in graph.edges["core.report.demo"]  # from .. import __version__
     assert "addon" in graph.edges[ROOT]  # from . import addon, inside register()
     assert any(_in("core")(t) for name in filter(_in("addon"), graph.edges) for t in graph.edges[name])  # ..core

@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""core/render/validate.py without Blender or upstream data: the reference quadrature, comparisons, the report.
+"""core/render/validate/ without Blender or upstream data: the reference quadrature, comparisons, the report.
 
 Analytic materials and small synthetic environments only; the Cycles side is replaced by
 :class:`core.render.validate.NumpyRenderer` (the bake and the Principled model rendered by the same
@@ -20,8 +20,10 @@ from core.render import hdri
 from core.render import imagediff
 from core.render import reference as render
 from core.render import validate as v
+from core.render.validate import quadrature, renderers, sweep
 from core.bake.lobes import Bake, BakeBasis, fit, fit_principled
 from core.brdf.grid import merl_grid
+from core.errors import CoreError, UsageError
 from core.bake.lut import read_lut
 
 SMALL = render.Camera(12, 12)
@@ -394,7 +396,7 @@ def test_the_bake_kernel_and_shared_nodes_equal_one_brdf_at_a_time(analytic_case
     case = analytic_cases[0]
     bake = case.bake
     plain = lambda wi, wo: bake.evaluate(wi, wo)  # noqa: E731  (not recognised as a bake: the generic sum)
-    assert isinstance(v._kernel(bake.evaluate), v._BakeKernel) and isinstance(v._kernel(plain), v._GenericKernel)
+    assert isinstance(quadrature._kernel(bake.evaluate), quadrature._BakeKernel) and isinstance(quadrature._kernel(plain), quadrature._GenericKernel)
     both = v.render_references([bake.evaluate, plain, case.brdf], env, SMALL, finest_height=256)
     alone = v.render_reference(case.brdf, env, SMALL, finest_height=256)
     assert _rel(both[1], both[0]) < 1e-5
@@ -405,8 +407,8 @@ def test_the_bake_kernel_and_shared_nodes_equal_one_brdf_at_a_time(analytic_case
     sparse = Bake(bake.roughness, bake.cos_theta_o, w, bake.relative_error)
     fast, slow = v.render_references([sparse.evaluate, lambda wi, wo: sparse.evaluate(wi, wo)], env, SMALL,
                                      finest_height=128)
-    np.testing.assert_array_equal(v._BakeKernel(sparse).lobes, np.flatnonzero(w.max(axis=(0, 2)) > 0))
-    assert len(v._BakeKernel(sparse).lobes) <= w.shape[1] - 2
+    np.testing.assert_array_equal(quadrature._BakeKernel(sparse).lobes, np.flatnonzero(w.max(axis=(0, 2)) > 0))
+    assert len(quadrature._BakeKernel(sparse).lobes) <= w.shape[1] - 2
     assert _rel(slow, fast) < 1e-5
 
 
@@ -438,9 +440,9 @@ def test_reference_results_in_a_pool_equal_those_in_process(analytic_cases, env)
     heights = {c.name: 64 for c in cases}
     envs = {"sky": env, "dim": 0.5 * env[:, ::-1]}
     tasks = [(("sky", "dim"), 0), (("sky", "dim"), 1)]
-    serial = {t: imgs for t, imgs, _ in v._reference_results(cases, envs, SMALL, heights, tasks, 1)}
-    pooled = {t: imgs for t, imgs, _ in v._reference_results(cases, envs, SMALL, heights, tasks, 2)}
-    assert set(pooled) == set(tasks) and not v._WORKER_STATE
+    serial = {t: imgs for t, imgs, _ in sweep._reference_results(cases, envs, SMALL, heights, tasks, 1)}
+    pooled = {t: imgs for t, imgs, _ in sweep._reference_results(cases, envs, SMALL, heights, tasks, 2)}
+    assert set(pooled) == set(tasks) and not sweep._WORKER_STATE
     for t in tasks:
         for per_serial, per_pooled in zip(serial[t], pooled[t]):
             for a, b in zip(per_serial, per_pooled):
@@ -453,7 +455,7 @@ def test_reference_results_in_a_pool_equal_those_in_process(analytic_cases, env)
 
 def test_progress_lines_carry_an_eta():
     lines = []
-    p = v._Progress(lines.append)
+    p = sweep._Progress(lines.append)
     p.begin("references", 4)
     relay = p.relay("renders", 10)
     p.step("references", "a")
@@ -527,7 +529,7 @@ def test_a_damaged_jobs_file_is_one_line_and_changes_nothing(tmp_path, capsys, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "jobs.json" in err[0], err
     assert _snapshot(tmp_path) == before
-    with pytest.raises(v.CoreError, match="jobs.json"):
+    with pytest.raises(CoreError, match="jobs.json"):
         v.read_jobs(out / "jobs.json")
 
 
@@ -545,7 +547,7 @@ def test_the_cli_misuse_exits_without_a_traceback_in_a_real_process(tmp_path):
 
 
 def test_validate_api_refuses_bad_settings_before_writing(analytic_cases, tmp_path):
-    with pytest.raises(v.UsageError, match="--resolution"):
+    with pytest.raises(UsageError, match="--resolution"):
         v.validate(analytic_cases[:1], ["courtyard"], tmp_path / "out", resolution=0,
                    renderer=v.NumpyRenderer(analytic_cases[:1]))
     assert not (tmp_path / "out").exists()
@@ -553,14 +555,16 @@ def test_validate_api_refuses_bad_settings_before_writing(analytic_cases, tmp_pa
 
 def test_reports_params_and_jobs_go_through_the_atomic_writer(analytic_cases, tmp_path, monkeypatch):
     written = []
-    real = v.write_text_atomic
+    real = sweep.write_text_atomic
 
     def spy(path, text):
         written.append(Path(path).relative_to(tmp_path).as_posix())
         real(path, text)
 
-    monkeypatch.setattr(v, "write_text_atomic", spy)
+    # The pipeline writes the report, the jobs and the params; the renderer its own jobs file.
+    for module in (sweep, renderers):
+        monkeypatch.setattr(module, "write_text_atomic", spy)
     cases = analytic_cases[:1]
     v.validate(cases, ["courtyard"], tmp_path, resolution=8, renderer=v.NumpyRenderer(cases), noise_materials=0)
-    assert {"report.json", "jobs.json", "render_jobs.json", f"params/{v._safe(cases[0].name)}.json"} <= set(written)
+    assert {"report.json", "jobs.json", "render_jobs.json", f"params/{sweep._safe(cases[0].name)}.json"} <= set(written)
     assert not list(tmp_path.rglob("*.tmp"))
