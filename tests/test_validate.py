@@ -396,7 +396,8 @@ def test_the_bake_kernel_and_shared_nodes_equal_one_brdf_at_a_time(analytic_case
     case = analytic_cases[0]
     bake = case.bake
     plain = lambda wi, wo: bake.evaluate(wi, wo)  # noqa: E731  (not recognised as a bake: the generic sum)
-    assert isinstance(quadrature._kernel(bake.evaluate), quadrature._BakeKernel) and isinstance(quadrature._kernel(plain), quadrature._GenericKernel)
+    assert isinstance(quadrature._kernel(bake.evaluate), quadrature._BakeKernel)
+    assert isinstance(quadrature._kernel(plain), quadrature._GenericKernel)
     both = v.render_references([bake.evaluate, plain, case.brdf], env, SMALL, finest_height=256)
     alone = v.render_reference(case.brdf, env, SMALL, finest_height=256)
     assert _rel(both[1], both[0]) < 1e-5
@@ -566,5 +567,6 @@ def test_reports_params_and_jobs_go_through_the_atomic_writer(analytic_cases, tm
         monkeypatch.setattr(module, "write_text_atomic", spy)
     cases = analytic_cases[:1]
     v.validate(cases, ["courtyard"], tmp_path, resolution=8, renderer=v.NumpyRenderer(cases), noise_materials=0)
-    assert {"report.json", "jobs.json", "render_jobs.json", f"params/{sweep._safe(cases[0].name)}.json"} <= set(written)
+    assert {"report.json", "jobs.json", "render_jobs.json",
+            f"params/{sweep._safe(cases[0].name)}.json"} <= set(written)
     assert not list(tmp_path.rglob("*.tmp"))
