@@ -15,8 +15,17 @@ pytestmark = pytest.mark.upstream
 
 
 @pytest.fixture(scope="module")
-def space(upstream_dir):
-    return build_human_space(upstream_dir, log=lambda message: None)
+def built(upstream_dir):
+    """The human-rated space, built once for the module, and the progress it reported: [(fraction, message)]."""
+    seen = []
+    space = build_human_space(upstream_dir, log=lambda message: None,
+                              progress=lambda fraction, message: seen.append((fraction, message)))
+    return space, seen
+
+
+@pytest.fixture(scope="module")
+def space(built):
+    return built[0]
 
 
 def test_space_is_labelled_human_and_complete(space):
@@ -66,20 +75,10 @@ def test_every_library_material_is_inside_the_hull(space):
     assert np.all(space.hull.contains(x, tol=1e-9)), int(np.sum(~space.hull.contains(x, tol=1e-9)))
 
 
-def test_progress_runs_from_zero_to_one(upstream_dir):
-    # What the add-on's progress bar is driven by: fractions that never go back, from 0 to 1. Checked on
-    # a build stopped after pass 1 (the callback raises), which is all the fractions of pass 1.
-    seen = []
-
-    class Stop(Exception):
-        pass
-
-    def progress(fraction, message):
-        seen.append(fraction)
-        assert isinstance(message, str) and message
-        if fraction >= 0.6:
-            raise Stop
-
-    with pytest.raises(Stop):
-        build_human_space(upstream_dir, log=lambda message: None, progress=progress)
-    assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0) and len(seen) > 100
+def test_progress_runs_from_zero_to_one(built):
+    # What the add-on's progress bar is driven by: fractions that never go back, from 0 to 1, each with a
+    # message (checked on the module's one build, so no second build of the space is needed).
+    seen = built[1]
+    fractions = np.array([fraction for fraction, _ in seen])
+    assert all(isinstance(message, str) and message for _, message in seen)
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0 and np.all(np.diff(fractions) >= 0) and len(seen) > 100
