@@ -22,6 +22,7 @@ import json
 import os
 import subprocess
 import sys
+import traceback
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -130,6 +131,16 @@ def run_bpy_script(
             proc.returncode, _tail(proc.stdout), _tail(proc.stderr)))
 
 
+def step_outcome(result: dict[str, Any], name: str) -> Any:
+    """The recorded outcome of one step of a :class:`Steps` script (fails with its traceback if it raised)."""
+    import pytest
+
+    for failed in ("setup", name):
+        if failed in result["errors"]:
+            pytest.fail(f"step {failed!r} raised:\n{result['errors'][failed]}", pytrace=False)
+    return result["steps"][name]
+
+
 def _tail(text: str, lines: int = 60) -> str:
     return "\n".join(text.splitlines()[-lines:])
 
@@ -142,6 +153,27 @@ def emit(payload: dict[str, Any]) -> None:
     """Print the script's result as one marked JSON line (non-JSON values via ``repr``)."""
     sys.stdout.write(RESULT_MARKER + json.dumps(payload, default=repr) + "\n")
     sys.stdout.flush()
+
+
+class Steps:
+    """A script's record of its steps: each one's return value, or its traceback, by name.
+
+    ``steps = Steps(); result = steps.result`` then ``@steps.step("name")`` on a function runs it at once
+    and records it; ``emit(result)`` at the end. Extra ``fields`` go into the result as they are. The
+    test reads a step back with :func:`step_outcome`.
+    """
+
+    def __init__(self, **fields: Any):
+        self.result: dict[str, Any] = {**fields, "errors": {}, "steps": {}}
+
+    def step(self, name: str):
+        def run(function):
+            try:
+                self.result["steps"][name] = function()
+            except Exception:
+                self.result["errors"][name] = traceback.format_exc()
+            return function
+        return run
 
 
 def install_extension(zip_path: str, repo_module: str = "pm_test", repo_dir: str | None = None) -> str:

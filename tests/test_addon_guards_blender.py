@@ -36,18 +36,9 @@ import numpy as np
 import blender_helpers as bh
 
 zip_path, space_path, human_space_path, root = sys.argv[1:5]
-result = {"errors": {}, "steps": {}}
+steps = bh.Steps()
+result, step = steps.result, steps.step
 
-
-def step(name):
-    """Decorator: run the function now, store its return value or its traceback under ``name``."""
-    def run(function):
-        try:
-            result["steps"][name] = function()
-        except Exception:
-            result["errors"][name] = traceback.format_exc()
-        return function
-    return run
 
 
 def execute(idname, **props):
@@ -359,11 +350,7 @@ def guards(extension_zip, space_file, human_space_file, tmp_path_factory):
     return result
 
 
-def steps(result, name):
-    """The recorded outcome of one scenario step (fails with its traceback if it raised)."""
-    if name in result["errors"]:
-        pytest.fail(f"step {name!r} raised:\n{result['errors'][name]}", pytrace=False)
-    return result["steps"][name]
+steps = blender_helpers.step_outcome
 
 
 def calls_of(calls, method):

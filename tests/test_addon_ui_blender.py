@@ -37,19 +37,10 @@ import numpy as np
 import blender_helpers as bh
 
 zip_path, space_path, human_space_path, root = sys.argv[1:5]
-result = {"blender": bpy.app.version_string, "errors": {}, "steps": {}}
+steps = bh.Steps(blender=bpy.app.version_string)
+result, step = steps.result, steps.step
 PANELS = ("APPEARANCE_PT_main", "APPEARANCE_PT_shader_editor", "APPEARANCE_PT_material")
 
-
-def step(name):
-    """Decorator: run the function now, store its return value or its traceback under ``name``."""
-    def run(function):
-        try:
-            result["steps"][name] = function()
-        except Exception:
-            result["errors"][name] = traceback.format_exc()
-        return function
-    return run
 
 
 def material():
@@ -431,11 +422,7 @@ def ui(extension_zip, space_file, human_space_file, tmp_path_factory):
     return result
 
 
-def steps(ui, name):
-    """The recorded outcome of one scenario step (fails with its traceback if it raised)."""
-    if name in ui["errors"]:
-        pytest.fail(f"step {name!r} raised:\n{ui['errors'][name]}", pytrace=False)
-    return ui["steps"][name]
+steps = blender_helpers.step_outcome
 
 
 def calls_of(calls, method):

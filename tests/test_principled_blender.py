@@ -26,17 +26,9 @@ import addon_utils  # after bpy, which puts Blender's modules on the path
 import blender_helpers as bh
 
 zip_path, functionals_path, root = sys.argv[1:4]
-result = {"errors": {}, "steps": {}}
+steps = bh.Steps()
+result, step = steps.result, steps.step
 
-
-def step(name):
-    def run(function):
-        try:
-            result["steps"][name] = function()
-        except Exception:
-            result["errors"][name] = traceback.format_exc()
-        return function
-    return run
 
 
 def use(material):

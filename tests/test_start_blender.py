@@ -27,7 +27,8 @@ import numpy as np
 import blender_helpers as bh
 
 zip_path, space_path, root = sys.argv[1:4]
-result = {"errors": {}, "steps": {}}
+steps = bh.Steps()
+result, step = steps.result, steps.step
 
 
 def tree(material):
@@ -89,14 +90,6 @@ except Exception:
     bh.emit(result)
     raise SystemExit(0)
 
-
-def step(name):
-    def run(function):
-        try:
-            result["steps"][name] = function()
-        except Exception:
-            result["errors"][name] = traceback.format_exc()
-    return run
 
 
 @step("bind")
@@ -192,10 +185,7 @@ def run(extension_zip, synthetic_space, tmp_path_factory):
     return result
 
 
-def steps(run, name):
-    if name in run["errors"]:
-        pytest.fail(f"step {name!r} raised:\n{run['errors'][name]}", pytrace=False)
-    return run["steps"][name]
+steps = blender_helpers.step_outcome
 
 
 def operators(calls):

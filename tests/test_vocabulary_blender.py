@@ -28,17 +28,9 @@ import numpy as np
 import blender_helpers as bh
 
 zip_path, space_path, root = sys.argv[1:4]
-result = {"errors": {}, "steps": {}}
+steps = bh.Steps()
+result, step = steps.result, steps.step
 
-
-def step(name):
-    def run(function):
-        try:
-            result["steps"][name] = function()
-        except Exception:
-            result["errors"][name] = traceback.format_exc()
-        return function
-    return run
 
 
 def draw():
@@ -174,10 +166,7 @@ def study(extension_zip, custom_space, tmp_path_factory):
     return result
 
 
-def steps(result, name):
-    assert not result["errors"].get("setup"), result["errors"]["setup"]
-    assert name not in result["errors"], result["errors"][name]
-    return result["steps"][name]
+steps = blender_helpers.step_outcome
 
 
 def test_a_space_of_three_attributes_gets_three_sliders_under_its_headings(study):
