@@ -37,7 +37,8 @@ import numpy as np
 from ..core import __version__ as core_version
 from ..core.upstream import store as core_data
 from ..core.render import hdri as core_hdri
-from ..core.artifact import ArtifactError, write_bytes_atomic, write_text_atomic
+from ..core.artifact import ArtifactError, write_text_atomic
+from ..core.figures import figure, save_png
 from ..core.bake.lobes import CoefficientBaker
 from ..core.space.control import ControlSpace, coordinates
 from ..core.edit.state import EditState
@@ -206,20 +207,7 @@ def render_steps(space: ControlSpace, plan: list[Step], hdri_path: Path, resolut
 
 
 def _figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path: Path) -> None:
-    import io
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    write_bytes_atomic(path, buffer.getvalue())
+    return figure(width, height, dpi=110)
 
 
 def _display(plan: list[Step]) -> list[np.ndarray]:
@@ -258,7 +246,7 @@ def plot_contact_sheet(plan: list[Step], attribute: str, label: str, material: s
     ax.set_yticks(range(len(names)), names, fontsize=8)
     ax.set_title("all attributes per step (sliders' 0-1 scale)", fontsize=8)
     fig.suptitle(f"{material} made more {attribute}-like (Serrano et al. 2016, Fig. 1)\n{label}", fontsize=9)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_path(space: ControlSpace, plan: list[Step], attribute: str, path: Path, size: int = 160) -> None:
@@ -323,7 +311,7 @@ def plot_path(space: ControlSpace, plan: list[Step], attribute: str, path: Path,
     right.grid(alpha=0.3)
     right.legend(fontsize=7, loc="best")
     fig.suptitle(space.label, fontsize=9)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def save_renders(plan: list[Step], folder: Path) -> list[str]:

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 
-from ..artifact import atomic_path
+from ..figures import figure, save_png
 
 __all__ = [
     "ciede2000",
@@ -154,9 +154,6 @@ def contact_sheet(
     ``labels``: one string per image (nested like ``images``), one per row, or None; a ``None``
     image leaves its cell empty. ``title`` goes above the grid.
     """
-    # A bare Figure (no pyplot): no global backend or figure-manager state is touched.
-    from matplotlib.figure import Figure
-
     rows = [list(r) for r in images]
     if not rows or not any(rows):
         raise ValueError("images must contain at least one image")
@@ -164,7 +161,7 @@ def contact_sheet(
     # tight_layout() ignores a suptitle, so the title gets its own band of the figure's height.
     header = 0.2 * (title.count("\n") + 1) + 0.15 if title else 0.0
     height = cell_inches * len(rows) + header
-    fig = Figure(figsize=(cell_inches * n_cols, height))
+    fig = figure(cell_inches * n_cols, height, layout=None)  # laid out by tight_layout below
     axes = fig.subplots(len(rows), n_cols, squeeze=False)
     for i, row in enumerate(rows):
         floats = [im for im in row if im is not None and np.asarray(im).dtype != np.uint8]
@@ -188,8 +185,7 @@ def contact_sheet(
     if title:
         fig.suptitle(title, fontsize=9, y=1.0 - 0.05 / height, va="top")
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - header / height))
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
+    save_png(fig, path, dpi=100)
 
 
 def _label(labels, i: int, j: int) -> str | None:

@@ -21,7 +21,6 @@ Both strides divide 90, so the phi_d = 90 degree slice that the plots show is al
 
 from __future__ import annotations
 
-import io
 import json
 import platform
 import sys
@@ -32,10 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..artifact import write_bytes_atomic, write_text_atomic
+from ..artifact import write_text_atomic
 from ..brdf.colour import RGB_TO_XYZ
 from ..brdf.grid import N_PHI_D, N_THETA_D, N_THETA_H
 from ..brdf.library import FAMILIES, evaluate_at_cells, procedural_library
+from ..figures import figure, save_png
 from ..space.pca import MAX_ANGLE_DEG, PCSpace, basis_cells
 
 KIND = "demo-summary"
@@ -109,18 +109,7 @@ def relative_rmse(original: np.ndarray, reconstruction: np.ndarray, cos_weight: 
 
 
 def _figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path: Path) -> None:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    write_bytes_atomic(path, buffer.getvalue())
+    return figure(width, height, dpi=110)
 
 
 def _angle_axes(ax) -> None:
@@ -157,7 +146,7 @@ def plot_explained_variance(space: PCSpace, n_materials: int, path: Path) -> Non
                  fontsize=10)
     ax.legend(loc="center right")
     ax.grid(axis="y", alpha=0.3)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_components(space: PCSpace, path: Path) -> None:
@@ -175,7 +164,7 @@ def plot_components(space: PCSpace, path: Path) -> None:
             ax.set_ylabel("")
     fig.suptitle("Principal components at phi_d = 90 degrees (analytic library; blank: grazing, outside the basis)",
                  fontsize=11)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_coordinates(lab: np.ndarray, families: list[str], path: Path) -> None:
@@ -198,7 +187,7 @@ def plot_coordinates(lab: np.ndarray, families: list[str], path: Path) -> None:
     fig.legend(handles, labels, loc="outside right center", title="family")
     fig.suptitle(f"Material coordinates in the PC space ({len(families)} analytic materials; not the paper's axes)",
                  fontsize=11)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_reconstruction(samples: list[dict], cells: np.ndarray, path: Path) -> None:
@@ -218,7 +207,7 @@ def plot_reconstruction(samples: list[dict], cells: np.ndarray, path: Path) -> N
         fig.colorbar(im, ax=list(row), shrink=0.9, label="log10 luminance (1/sr; floor 1e-4)")
     fig.suptitle("Original vs reconstruction at phi_d = 90 degrees (rel. RMSE of cosine-weighted reflectance)",
                  fontsize=11)
-    _save(fig, path)
+    save_png(fig, path)
 
 
 # --------------------------------------------------------------------------------------------------

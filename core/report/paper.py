@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..figures import figure, save_png
 from ..artifact import write_text_atomic
 from ..space.control import ControlSpace, coordinates
 from ..perception.functionals import DEFAULT_BETAS, DEFAULT_RIDGES, cv_mse_grid
@@ -178,12 +179,7 @@ def load_rating_data(root, space: ControlSpace) -> RatingData:
 
 
 def _figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+    return figure(width, height)
 
 
 def _short(attribute: str) -> str:
@@ -214,7 +210,7 @@ def fig_cv(path: Path, X, Y, attributes) -> str:
     right.set_xlabel("beta (1 / coordinate units^2)")
     right.set_ylabel("mean CV MSE over attributes")
     right.set_title("Fit error against beta (best ridge)")
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     mean = best.mean(axis=1)
     return ("Fig. 5: 5-fold cross-validated MSE of the RBF functionals on the rated stimuli. Mean over attributes: "
             + ", ".join(f"{n} centres {m:.4f}" for n, m in zip(grid["n_centers"], mean))
@@ -246,7 +242,7 @@ def fig_slices(path: Path, space: ControlSpace, n: int = 64) -> str:
         ax.set_ylabel(f"alpha_{i + 1} (L / 100)")
         ax.set_title(f"{ATTRIBUTE_LABELS.get(attribute, attribute)}")
     fig.colorbar(image, ax=list(axes), shrink=0.8, label="normalised attribute")
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     return ("Fig. 6: slices of the functionals (normalised to [0, 1] over the hull) through the median of the hull's "
             "points; grey: outside the hull (the functionals extrapolate there); dots: the hull's points projected.")
 
@@ -278,7 +274,7 @@ def fig_clusters(path_mean: Path, path_agreement: Path | None, names, scores, va
                 continue
             _boxes(ax, rows.T, attributes, f"{cluster} ({len(rows)} materials): {label}", ylim)
         fig.suptitle(f"{label} per cluster\n{source}", fontsize=11)
-        fig.savefig(path, dpi=100)
+        save_png(fig, path, dpi=100)
     counts = ", ".join(f"{c} {int(np.sum(clusters == c))}" for c in present)
     return (f"Fig. 7: box plots (whiskers at minimum and maximum) over the materials of each cluster ({counts}); "
             f"{source}.")
@@ -307,7 +303,7 @@ def fig_correlation(path: Path, corr: np.ndarray, attributes, source: str) -> tu
                     color="w" if abs(m[i, j]) > 0.6 else "k")
         ax.set_title(title)
     fig.colorbar(image, ax=list(axes), shrink=0.7, label="Pearson r")
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     numbers = {"pearson_r_stated_entries": r_stated, "n_stated": len(pairs), "pearson_r_all_entries": r_all,
                "n_all": len(lower[0]), "pairs": {k: {"ours": o, "paper": p} for k, (o, p) in pairs.items()}}
     caption = (f"Fig. 8: Pearson correlation between attributes ({source}). Agreement with the paper: "
@@ -361,7 +357,7 @@ def fig_paths(path: Path, space: ControlSpace, steps: int = 6, n: int = 50) -> s
         ax.set_xlabel("alpha_1 (L / 100)")
         ax.set_ylabel("alpha_2 (L / 100)")
         notes.append(f"{material}: {attribute} {v0:.2f} -> {reached[-1]:.2f}")
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     return ("Fig. 11: edit paths, one attribute raised in equal steps of its normalised value by the inverse solve "
             "(red square: start). Background: the attribute in the alpha_1 - alpha_2 slice through the start point "
             "(later points also move in alpha_3..alpha_5, so it is indicative). " + "; ".join(notes) + ".")
