@@ -47,25 +47,33 @@ class ChunkStore:
 
     Written chunks sit in the operating system's file cache while memory allows (reading them back
     costs no re-evaluation), and count against no process's resident memory. The file has no name
-    on disk and vanishes when closed or when the process dies.
+    on disk and vanishes when closed or when the process dies. An entry is one array or a tuple of
+    them; :meth:`read` gives it back as it was appended.
     """
 
     def __init__(self, directory: str | Path | None = None):
         self._file = tempfile.TemporaryFile(dir=directory)
-        self._spans: list[tuple[int, tuple[int, ...]]] = []
+        self._entries: list[tuple[bool, list[tuple[int, tuple[int, ...]]]]] = []
 
-    def append(self, array: np.ndarray) -> None:
-        array = np.ascontiguousarray(array, dtype=np.float32)
-        self._spans.append((self._file.seek(0, 2), array.shape))
-        self._file.write(memoryview(array).cast("B"))
+    def append(self, entry: np.ndarray | tuple[np.ndarray, ...]) -> None:
+        single = not isinstance(entry, tuple)
+        spans = []
+        for array in ((entry,) if single else entry):
+            array = np.ascontiguousarray(array, dtype=np.float32)
+            spans.append((self._file.seek(0, 2), array.shape))
+            self._file.write(memoryview(array).cast("B"))
+        self._entries.append((single, spans))
 
-    def read(self, index: int) -> np.ndarray:
-        offset, shape = self._spans[index]
-        out = np.empty(shape, dtype=np.float32)
-        self._file.seek(offset)
-        if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
-            raise OSError("the temporary file of the streamed build was truncated")
-        return out
+    def read(self, index: int) -> np.ndarray | tuple[np.ndarray, ...]:
+        single, spans = self._entries[index]
+        arrays = []
+        for offset, shape in spans:
+            out = np.empty(shape, dtype=np.float32)
+            self._file.seek(offset)
+            if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
+                raise OSError("the temporary file of the streamed build was truncated")
+            arrays.append(out)
+        return arrays[0] if single else tuple(arrays)
 
     def close(self) -> None:
         self._file.close()
@@ -107,6 +115,11 @@ class StreamedValues:
     ``again(chunks)`` yields the same arrays later, read back from a :class:`ChunkStore` (or
     evaluated again when ``scratch`` is False or no temporary file can be written). Use as a
     context manager, or call :meth:`close`.
+
+    ``first_pass(chunks, work, redo)`` keeps other arrays than the values: ``work(index, values)``
+    runs on each chunk before it is yielded and returns the tuple of float32 arrays that ``again``
+    yields for it instead; ``redo(index, values)`` returns the same tuple from the values evaluated
+    again (used when nothing could be kept).
     """
 
     def __init__(self, evaluate_part: Callable[[slice, slice], np.ndarray], n: int, scratch: bool = True):
@@ -114,6 +127,7 @@ class StreamedValues:
         self.n = int(n)
         self._scratch = scratch
         self._store: ChunkStore | None = None
+        self._redo: Callable[[int, np.ndarray], tuple] | None = None
         self._pool = ThreadPoolExecutor(max_workers=2)
 
     def evaluate(self, rows: slice) -> np.ndarray:
@@ -128,30 +142,36 @@ class StreamedValues:
             pass
         return out
 
-    def first_pass(self, chunks):
+    def first_pass(self, chunks, work=None, redo=None):
+        if (work is None) != (redo is None):
+            raise ValueError("first_pass needs both work and redo, or neither")
         self._drop_store()
+        self._redo = redo
         if self._scratch:
             try:
                 self._store = ChunkStore()
             except OSError:  # no writable temporary folder: evaluate again in later passes
                 self._store = None
         for i, values in _prefetched(chunks, self.evaluate):
-            self._keep(values)
+            self._keep(values if work is None else tuple(work(i, values)))
             yield i, values
 
-    def _keep(self, values: np.ndarray) -> None:
+    def _keep(self, entry) -> None:
         if self._store is not None:
             try:
-                self._store.append(values)
+                self._store.append(entry)
             except OSError:  # e.g. the disk is full: drop the store, evaluate again later
                 self._drop_store()
 
     def again(self, chunks):
-        store = self._store
-        if store is None:
+        store, redo = self._store, self._redo
+        if store is not None:
+            yield from _prefetched(range(len(chunks)), store.read)
+        elif redo is None:
             yield from _prefetched(chunks, self.evaluate)
         else:
-            yield from _prefetched(range(len(chunks)), store.read)
+            for i, values in _prefetched(chunks, self.evaluate):
+                yield i, tuple(redo(i, values))
 
     def close(self) -> None:
         self._drop_store()
@@ -194,15 +214,27 @@ class NbrdfCells(StreamedValues):
         return out
 
 
-def fit_streamed(source: StreamedValues, fit: StreamedFit, names, provenance, progress=None, share=(0.0, 1.0)):
+def fit_streamed(source: StreamedValues, fit: StreamedFit, names, provenance, progress=None, share=(0.0, 1.0),
+                 keep=None):
     """Pass 1 of ``fit`` over ``source`` and :meth:`StreamedFit.solve`; ``progress(fraction, message)`` per chunk.
 
     Returns the basis with its components still to fill (pass 2 is the caller's, which may do more
-    work per chunk, e.g. the library extension).
+    work per chunk, e.g. the library extension). ``source.again`` then yields each chunk's values,
+    or, with ``keep``, the tuple ``keep(values, centred)`` of float32 arrays (``centred``, the
+    chunk's block for :meth:`StreamedFit.add_centred`, spares pass 2 the mapping of the values).
     """
     lo, hi = share
-    for i, values in source.first_pass(fit.chunks):
-        fit.add(values, i)
+
+    def work(i, values):
+        return keep(values, fit.add(values, i))
+
+    def redo(i, values):
+        return keep(values, fit.centred(values, i))
+
+    passes = source.first_pass(fit.chunks) if keep is None else source.first_pass(fit.chunks, work, redo)
+    for i, values in passes:
+        if keep is None:
+            fit.add(values, i)
         if progress:
             progress(lo + (hi - lo) * (i + 1) / len(fit.chunks),
                      f"evaluated {fit.n} BRDFs at {fit.chunks[i].stop} of {len(fit.cells)} cells")
@@ -233,9 +265,10 @@ def build_from_nbrdf(
 
     with one_blas_thread():
         try:
-            space = fit_streamed(source, fit, source.names, {}, step, share=(0.0, 0.5))
-            for i, values in source.again(fit.chunks):
-                fit.add_components(values, i)
+            space = fit_streamed(source, fit, source.names, {}, step, share=(0.0, 0.5),
+                                 keep=lambda values, centred: (centred,))
+            for i, (centred,) in source.again(fit.chunks):
+                fit.add_centred(centred, i)
                 step(0.5 + 0.5 * (i + 1) / len(fit.chunks), "components")
         finally:
             source.close()

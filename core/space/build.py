@@ -143,13 +143,22 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
         report(0.7, "extending the library")
         indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
-        # Pass 2: the components and the projections of all mixtures, chunk by chunk.
+        # Pass 2: the components and the projections of all mixtures, chunk by chunk. The mixtures
+        # project onto the chunk's components, so chunk i's components are computed on one thread
+        # while the other starts on chunk i - 1's mixtures (whose components are done): the single-
+        # threaded mapping of the values no longer leaves a core idle. Same order of sums.
         sums = np.zeros((N_EXTENDED, 3, basis.n_components))
         with ThreadPoolExecutor(max_workers=2) as pool:
+            previous = None
             for i, values in source.again(fit.chunks):
-                fit.add_components(values, i)
-                sums += mixture_sums(basis, values, fit.chunks[i], indices, weights, pool=pool)
-                report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
+                components = pool.submit(fit.add_components, values, i)
+                if previous is not None:
+                    sums += mixture_sums(basis, previous[1], fit.chunks[previous[0]], indices, weights, pool=pool)
+                    report(0.72 + 0.23 * i / len(fit.chunks), "projecting the extended library")
+                components.result()
+                previous = i, values
+            sums += mixture_sums(basis, previous[1], fit.chunks[previous[0]], indices, weights, pool=pool)
+            report(0.95, "projecting the extended library")
     extended = basis.finish_projection(sums)
     library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
     library = np.concatenate([basis.training_coefficients_, extended])
@@ -204,8 +213,11 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     fit = StreamedFit(cells, len(materials))
     evaluate = lambda rows, part: evaluate_at_cells(materials[part], cells[rows])  # noqa: E731
     with one_blas_thread(), StreamedValues(evaluate, len(materials)) as source:
+        # Pass 2 needs the centred blocks (the components) and every MIXTURE_STRIDE-th cell's values
+        # (the mixtures): kept instead of the values, 1.125 times their size, with no second mapping.
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
-                                                  "n_materials": len(names)})
+                                                  "n_materials": len(names)},
+                             keep=lambda values, centred: (centred, values[:, ::MIXTURE_STRIDE]))
         x = coordinates(basis.to_lab(basis.training_coefficients_))
         hull = Hull(x)
         indices, weights = default_mixtures(hull, N_EXTENDED, seed)
@@ -213,12 +225,11 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
         # MIXTURE_STRIDE-th cell (the sums scaled to all cells).
         sums = np.zeros((len(indices), 3, basis.n_components))
         with ThreadPoolExecutor(max_workers=2) as pool:
-            for i, values in source.again(fit.chunks):
-                fit.add_components(values, i)
+            for i, (centred, sparse_values) in source.again(fit.chunks):
+                fit.add_centred(centred, i)
                 rows = fit.chunks[i]
                 sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
-                sums += MIXTURE_STRIDE * mixture_sums(basis, values[:, ::MIXTURE_STRIDE], sparse, indices, weights,
-                                                      pool=pool)
+                sums += MIXTURE_STRIDE * mixture_sums(basis, sparse_values, sparse, indices, weights, pool=pool)
     mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
     predictor = load_default()
     log(f"scores {predictor.label}")

@@ -456,7 +456,8 @@ class StreamedFit:
     2. :meth:`solve`: eigenvectors, singular values, axis signs, and the training coefficients,
        which follow from the Gram matrix alone (``centred @ components = G U``), so they need no
        second pass. Returns the :class:`PCSpace` with its components still to fill.
-    3. :meth:`add_components` every chunk again, with the same values: its rows of the components.
+    3. :meth:`add_components` every chunk again, with the same values: its rows of the components
+       (or :meth:`add_centred`, with the centred block :meth:`add` returned for it: no second mapping).
 
     Precision: values, mapping and components are float32, as in :meth:`PCSpace.fit`. The Gram
     matrix, row sums, eigen-decomposition and training coefficients are float64: each Gram entry
@@ -508,16 +509,28 @@ class StreamedFit:
         x -= self.mean[rows, None]
         return x
 
-    def add(self, values: np.ndarray, index: int) -> None:
-        """Pass 1 over chunk ``index`` (in order): ``values`` (n, m, 3), 1/sr, at the chunk's cells."""
+    def add(self, values: np.ndarray, index: int) -> np.ndarray:
+        """Pass 1 over chunk ``index`` (in order): ``values`` (n, m, 3), 1/sr, at the chunk's cells.
+
+        Returns the chunk's mapped, centred block (m, 3n) float32: kept until pass 2, it is all
+        :meth:`add_centred` needs (the block :meth:`centred` would compute again, bit for bit).
+        """
         if index != self._added:
             raise ValueError(f"chunks must be added in order: expected chunk {self._added}, got {index}")
-        block = self._centred(values, self.chunks[index], first=True).astype(np.float64)
+        centred = self._centred(values, self.chunks[index], first=True)
+        block = centred.astype(np.float64)
         # float64 products: each entry sums a million of them, and the eigenvalues span five orders
         # of magnitude. (numpy hands block.T @ block to BLAS as a symmetric product.)
         self.gram += block.T @ block
         self.row_sums += block.sum(axis=0)
         self._added += 1
+        return centred
+
+    def centred(self, values: np.ndarray, index: int) -> np.ndarray:
+        """After pass 1: the mapped, centred block (m, 3n) float32 of chunk ``index`` from its ``values`` (n, m, 3)."""
+        if self._added <= index:
+            raise ValueError(f"pass 1 has not seen chunk {index} yet: its medians and means are unknown")
+        return self._centred(values, self.chunks[index])
 
     def solve(self, names=(), provenance=None) -> PCSpace:
         """After pass 1: the fitted :class:`PCSpace`, components still zero (fill them with :meth:`add_components`)."""
@@ -552,5 +565,19 @@ class StreamedFit:
         """Pass 2 over chunk ``index``: its rows of ``space.components_`` from the same ``values`` as in pass 1."""
         if self._eigvec is None:
             raise ValueError("call solve() after pass 1 before add_components()")
+        self.add_centred(self._centred(values, self.chunks[index]), index)
+
+    def add_centred(self, centred: np.ndarray, index: int) -> None:
+        """Pass 2 over chunk ``index`` from its centred block (m, 3n) float32, as :meth:`add` returned it.
+
+        The same rows as :meth:`add_components` gives from the values, bit for bit, without mapping
+        the values again (the log and the division were half of the two passes' arithmetic).
+        """
+        if self._eigvec is None:
+            raise ValueError("call solve() after pass 1 before add_centred()")
         rows = self.chunks[index]
-        self.space.components_[rows] = self._centred(values, rows) @ self._eigvec
+        m = rows.stop - rows.start
+        if centred.shape != (m, 3 * self.n) or centred.dtype != np.float32:
+            raise ValueError(f"centred must be float32 of shape ({m}, {3 * self.n}) for cells {rows.start}:"
+                             f"{rows.stop}, got {centred.dtype} {centred.shape}")
+        self.space.components_[rows] = centred @ self._eigvec
