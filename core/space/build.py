@@ -143,22 +143,13 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
         report(0.7, "extending the library")
         indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
-        # Pass 2: the components and the projections of all mixtures, chunk by chunk. The mixtures
-        # project onto the chunk's components, so chunk i's components are computed on one thread
-        # while the other starts on chunk i - 1's mixtures (whose components are done): the single-
-        # threaded mapping of the values no longer leaves a core idle. Same order of sums.
+        # Pass 2: the components and the projections of all mixtures, chunk by chunk.
         sums = np.zeros((N_EXTENDED, 3, basis.n_components))
         with ThreadPoolExecutor(max_workers=2) as pool:
-            previous = None
             for i, values in source.again(fit.chunks):
-                components = pool.submit(fit.add_components, values, i)
-                if previous is not None:
-                    sums += mixture_sums(basis, previous[1], fit.chunks[previous[0]], indices, weights, pool=pool)
-                    report(0.72 + 0.23 * i / len(fit.chunks), "projecting the extended library")
-                components.result()
-                previous = i, values
-            sums += mixture_sums(basis, previous[1], fit.chunks[previous[0]], indices, weights, pool=pool)
-            report(0.95, "projecting the extended library")
+                fit.add_components(values, i)
+                sums += mixture_sums(basis, values, fit.chunks[i], indices, weights, pool=pool)
+                report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
     extended = basis.finish_projection(sums)
     library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
     library = np.concatenate([basis.training_coefficients_, extended])
