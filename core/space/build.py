@@ -204,8 +204,11 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     fit = StreamedFit(cells, len(materials))
     evaluate = lambda rows, part: evaluate_at_cells(materials[part], cells[rows])  # noqa: E731
     with one_blas_thread(), StreamedValues(evaluate, len(materials)) as source:
+        # Pass 2 needs the centred blocks (the components) and every MIXTURE_STRIDE-th cell's values
+        # (the mixtures): kept instead of the values, 1.125 times their size, with no second mapping.
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
-                                                  "n_materials": len(names)})
+                                                  "n_materials": len(names)},
+                             keep=lambda values, centred: (centred, values[:, ::MIXTURE_STRIDE]))
         x = coordinates(basis.to_lab(basis.training_coefficients_))
         hull = Hull(x)
         indices, weights = default_mixtures(hull, N_EXTENDED, seed)
@@ -213,12 +216,11 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
         # MIXTURE_STRIDE-th cell (the sums scaled to all cells).
         sums = np.zeros((len(indices), 3, basis.n_components))
         with ThreadPoolExecutor(max_workers=2) as pool:
-            for i, values in source.again(fit.chunks):
-                fit.add_components(values, i)
+            for i, (centred, sparse_values) in source.again(fit.chunks):
+                fit.add_centred(centred, i)
                 rows = fit.chunks[i]
                 sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
-                sums += MIXTURE_STRIDE * mixture_sums(basis, values[:, ::MIXTURE_STRIDE], sparse, indices, weights,
-                                                      pool=pool)
+                sums += MIXTURE_STRIDE * mixture_sums(basis, sparse_values, sparse, indices, weights, pool=pool)
     mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
     predictor = load_default()
     log(f"scores {predictor.label}")
