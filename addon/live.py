@@ -35,7 +35,6 @@ import numpy as np
 from ..core import limits
 from ..core.edit import presets as core_presets
 from ..core.edit.state import EditState
-from ..core.perception.vocabulary import PAPER
 from ..core.space.control import coordinates
 from . import guard, nodes, plot, session, stored
 from .stored import check_stored, current_lab, stored_state_problem
@@ -249,8 +248,8 @@ def pending_targets(props, space) -> dict[str, float]:
 
 def has_pending(props) -> bool:
     """Whether any slider differs from the values the stored Lab was solved for (no space needed)."""
-    names = (*PAPER.names, *stored.stored_names(props))
-    return any(abs(stored.slider_value(props, n) - stored.solved_value(props, n)) > _TOLERANCE for n in names)
+    return any(abs(stored.slider_value(props, n) - stored.solved_value(props, n)) > _TOLERANCE
+               for n in stored.slider_names(props))
 
 
 def write_solution(props, state: EditState, status: str = "") -> None:
@@ -258,10 +257,9 @@ def write_solution(props, state: EditState, status: str = "") -> None:
     with writing():
         mark_units(props)  # every start, preset and solve comes through here
         stored.store_lab(props, state.lab)
-        for name in (*PAPER.names, *state.sliders, *stored.stored_names(props)):
-            if name in state.sliders:
-                stored.set_slider(props, name, state.sliders[name])
-            # attributes the space lacks never count as pending
+        for name, value in state.sliders.items():
+            stored.set_slider(props, name, value)
+        for name in stored.slider_names(props):  # attributes the space lacks never count as pending
             stored.set_solved(props, name, stored.slider_value(props, name))
         props.reached, props.at_boundary = bool(state.reached), bool(state.at_boundary)
         props.status = status

@@ -125,6 +125,11 @@ def stored_names(props) -> tuple[str, ...]:
     return tuple(item.name for item in props.sliders)
 
 
+def slider_names(props) -> tuple[str, ...]:
+    """Every slider the material stores: the paper's 14, then the other keys in the order stored."""
+    return (*PAPER.names, *stored_names(props))
+
+
 # ------------------------------------------------------------------------------------------------
 # Per-component vectors
 

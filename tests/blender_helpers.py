@@ -158,7 +158,7 @@ def emit(payload: dict[str, Any]) -> None:
 class Steps:
     """A script's record of its steps: each one's return value, or its traceback, by name.
 
-    ``steps = Steps(); result = steps.result`` then ``@steps.step("name")`` on a function runs it at once
+    ``recorder = Steps(); result = recorder.result`` then ``@recorder.step("name")`` on a function runs it at once
     and records it; ``emit(result)`` at the end. Extra ``fields`` go into the result as they are. The
     test reads a step back with :func:`step_outcome`.
     """

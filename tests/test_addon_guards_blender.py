@@ -36,8 +36,8 @@ import numpy as np
 import blender_helpers as bh
 
 zip_path, space_path, human_space_path, root = sys.argv[1:5]
-steps = bh.Steps()
-result, step = steps.result, steps.step
+recorder = bh.Steps()
+result, step = recorder.result, recorder.step
 
 
 

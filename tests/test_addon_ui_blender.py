@@ -37,8 +37,8 @@ import numpy as np
 import blender_helpers as bh
 
 zip_path, space_path, human_space_path, root = sys.argv[1:5]
-steps = bh.Steps(blender=bpy.app.version_string)
-result, step = steps.result, steps.step
+recorder = bh.Steps(blender=bpy.app.version_string)
+result, step = recorder.result, recorder.step
 PANELS = ("APPEARANCE_PT_main", "APPEARANCE_PT_shader_editor", "APPEARANCE_PT_material")
 
 

@@ -26,8 +26,8 @@ import addon_utils  # after bpy, which puts Blender's modules on the path
 import blender_helpers as bh
 
 zip_path, functionals_path, root = sys.argv[1:4]
-steps = bh.Steps()
-result, step = steps.result, steps.step
+recorder = bh.Steps()
+result, step = recorder.result, recorder.step
 
 
 
