@@ -5,7 +5,8 @@ The core (``core/render/validate/``, no bpy) writes a job list (JSON, kind
 ``perceptual-materials-validation-jobs``) and runs ``tools/validate_blender.py`` on it, which calls
 :func:`render_jobs` here. Each job names an HDRI, a material -- a lookup texture written by
 ``core.bake.lut.write_lut`` (``"lut"``) or Principled parameters from ``core.bake.lobes.fit_principled``
-(``"params"``) -- a seed and an output EXR path. The scene is :func:`.render_scene.build_scene`'s (sphere
+(``"params"``) -- a seed, an output EXR path and, optionally, its own ``samples`` per pixel (else the
+list's ``samples``). The scene is :func:`.render_scene.build_scene`'s (sphere
 under the HDRI, the same camera as the numpy reference, Cycles CPU, 1 bounce, Gaussian 0.01 px filter,
 view "Standard", opaque film), built once per HDRI; materials are swapped on the persistent scene.
 
@@ -104,8 +105,8 @@ def render_jobs(manifest: dict, progress=None) -> dict:
 
     ``manifest``: ``kind``/``format_version`` (checked), ``camera`` (``core.render.reference.Camera`` fields),
     ``hdris`` {name: EXR path}, ``samples``, ``threads`` and ``jobs`` [{``id``, ``hdri``, ``material``,
-    ``kind`` ("bake" or "principled"), ``lut`` or ``params``, ``seed``, ``out``}]. ``progress(message)``
-    is called after each render. Returns ``{"timings": {...}, "n_renders": int, "blender": version}``.
+    ``kind`` ("bake" or "principled"), ``lut`` or ``params``, ``seed``, ``out``, optional ``samples``}].
+    ``progress(message)`` is called after each render. Returns ``{"timings": {...}, "n_renders": int, "blender": version}``.
     """
     if not isinstance(manifest, dict):
         raise ValueError(f"not a {JOBS_KIND} job list: a JSON {type(manifest).__name__}, not an object")
@@ -144,6 +145,7 @@ def render_jobs(manifest: dict, progress=None) -> dict:
                     raise ValueError(f"job {job['id']}: unknown kind {job['kind']!r}")
             rs.assign_material(obj, materials[key])
             scene.cycles.seed = int(job["seed"])
+            scene.cycles.samples = int(job.get("samples", manifest["samples"]))
             start = time.perf_counter()
             render_exr(scene, job["out"])
             seconds = time.perf_counter() - start

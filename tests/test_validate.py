@@ -477,6 +477,55 @@ def _snapshot(root: Path) -> dict:
             for p in sorted(root.rglob("*"))}
 
 
+def test_each_job_carries_its_kinds_samples_and_a_new_baseline_count_rerenders_the_baseline_only(
+        analytic_cases, tmp_path):
+    """The baseline renders at its own sample count; changing it invalidates its renders, not the bake's."""
+    hdri_path = tmp_path / "sky.exr"
+    hdri.write_exr(hdri_path, sky(64).astype(np.float32))
+    rendered = []
+
+    class Counting(v.NumpyRenderer):
+        samples = 8
+
+        def __init__(self, cases, baseline_samples):
+            super().__init__(cases)
+            self.baseline_samples = baseline_samples
+
+        def samples_for(self, kind):
+            return self.baseline_samples if kind == "principled" else self.samples
+
+        def __call__(self, manifest, jobs_path):
+            rendered.append(sorted((job["id"], job["samples"]) for job in manifest["jobs"]))
+            return super().__call__(manifest, jobs_path)
+
+    def run(baseline_samples):
+        return v.validate(analytic_cases, [str(hdri_path)], tmp_path / "out", resolution=12, noise_materials=0,
+                          renderer=Counting(analytic_cases, baseline_samples), reuse_renders=True)
+
+    report = run(2)
+    assert report["settings"]["samples"] == 8 and report["settings"]["baseline_samples"] == 2
+    assert {n for _, n in rendered[0] if "/bake/" in _} == {8} and {n for _, n in rendered[0] if "/principled/" in _} == {2}
+    run(4)
+    assert rendered[-1] == [("sky/gold/principled/s0", 4), ("sky/plastic/principled/s0", 4)]
+    with pytest.raises(UsageError, match="--baseline-samples"):
+        run(0)
+
+
+def test_fits_in_worker_processes_equal_those_in_one(synthetic_space):
+    """merl_cases fits in a pool what it fits in this process (each fit depends on its material alone)."""
+    names = list(synthetic_space.basis.training_names_[:3])
+    serial = v.merl_cases(synthetic_space.basis, names, workers=1)
+    pooled = v.merl_cases(synthetic_space.basis, names, workers=2)
+    assert [c.name for c in pooled] == names and not v.cases._FIT_STATE
+    for a, b in zip(serial, pooled):
+        np.testing.assert_array_equal(a.bake.weights, b.bake.weights)
+        assert a.principled.keys() == b.principled.keys() and a.info["index"] == b.info["index"]
+        for key in a.principled:
+            np.testing.assert_array_equal(a.principled[key], b.principled[key])
+        wi, wo = np.array([[0.0, 0.6, 0.8]]), np.array([[0.0, -0.6, 0.8]])
+        np.testing.assert_array_equal(a.brdf(wi, wo), b.brdf(wi, wo))
+
+
 def _deep(n: int) -> str:
     return "[" * n + "]" * n
 
@@ -485,6 +534,7 @@ def _deep(n: int) -> str:
     ["--resolution", "0"], ["--resolution", "-3"], ["--resolution", "100000"],
     ["--samples", "0"], ["--samples", "-1"], ["--samples", "1000000000"],
     ["--threads", "-1"], ["--noise-materials", "-1"], ["--reference-workers", "-2"],
+    ["--baseline-samples", "0"], ["--baseline-samples", "1000000000"],
 ], ids=lambda a: " ".join(a))
 def test_cli_refuses_bad_numbers_in_one_line_before_any_work(tmp_path, capsys, argv):
     from core import cli

@@ -18,8 +18,10 @@ Set ``PM_CONTACT_SHEET=/path/sheet.png`` to keep the studio contact sheet.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +35,7 @@ from core.bake.lobes import Bake
 CI_MATERIALS = ("white-diffuse-bball", "red-plastic", "aluminium", "white-fabric")
 RESOLUTION = 32
 SAMPLES = 512
+BASELINE_SAMPLES = v.DEFAULT_BASELINE_SAMPLES
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +47,9 @@ def cases(merl_basis):
 def report(bpy_available, cases, tmp_path_factory):
     out = tmp_path_factory.mktemp("validate_cycles")
     report = v.validate(cases, v.DEFAULT_HDRIS, out, resolution=RESOLUTION,
-                        renderer=v.CyclesRenderer(SAMPLES, timeout=1200, runner=blender_runner()), noise_materials=2)
+                        renderer=v.CyclesRenderer(SAMPLES, timeout=1200, runner=blender_runner(),
+                                                          baseline_samples=BASELINE_SAMPLES),
+                        noise_materials=2)
     print(v.format_summary(report))
     print("timings (s):", report["timings"])
     if os.environ.get("PM_CONTACT_SHEET"):
@@ -99,7 +104,9 @@ def test_noise_and_quadrature_are_well_below_the_thresholds(report):
     noise = report["summary"]["noise"]
     print("seed-to-seed:", noise, "quadrature:", report["summary"]["quadrature"])
     assert noise["bake"]["n"] == 2 * len(v.DEFAULT_HDRIS)
-    assert noise["bake"]["max"] <= 0.8 and noise["principled"]["max"] <= 0.8
+    # Monte Carlo noise falls as 1 / sqrt(samples): the baseline's bound scales with its fewer samples.
+    assert noise["bake"]["max"] <= 0.8
+    assert noise["principled"]["max"] <= 0.8 * (SAMPLES / BASELINE_SAMPLES) ** 0.5
     for r in report["results"]:
         # Exact vs noisy is ~1/sqrt(2) of noisy vs noisy: at most the noise, plus a little quadrature.
         assert r["quadrature"]["mean"] <= 0.8, r
@@ -115,6 +122,9 @@ def test_noise_and_quadrature_are_well_below_the_thresholds(report):
 def test_report_and_contact_sheets(report):
     assert report["kind"] == v.KIND and report["format_version"] == v.FORMAT_VERSION
     assert report["settings"]["renderer"] == "cycles" and report["settings"]["samples"] == SAMPLES
+    assert report["settings"]["baseline_samples"] == BASELINE_SAMPLES
+    jobs = json.loads((Path(report["contact_sheets"]["studio"]["path"]).parent / "jobs.json").read_text())["jobs"]
+    assert {(j["kind"], j["samples"]) for j in jobs} == {("bake", SAMPLES), ("principled", BASELINE_SAMPLES)}
     assert [m["material"] for m in report["materials"]] == list(CI_MATERIALS)
     for h in v.DEFAULT_HDRIS:
         sheet = report["contact_sheets"][h]

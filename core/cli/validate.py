@@ -50,7 +50,11 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
                    help=f"bundled HDRI names or EXR paths (default: {' '.join(validate.DEFAULT_HDRIS)})")
     p.add_argument("--resolution", type=int, default=validate.DEFAULT_RESOLUTION,
                    help="image width = height in pixels")
-    p.add_argument("--samples", type=int, default=validate.DEFAULT_SAMPLES, help="Cycles samples per pixel")
+    p.add_argument("--samples", type=int, default=validate.DEFAULT_SAMPLES,
+                   help=f"Cycles samples per pixel of the bake (default {validate.DEFAULT_SAMPLES})")
+    p.add_argument("--baseline-samples", type=int, default=validate.DEFAULT_BASELINE_SAMPLES,
+                   help="Cycles samples per pixel of the Principled baseline, whose error is ~20 times its "
+                        f"noise (default {validate.DEFAULT_BASELINE_SAMPLES})")
     p.add_argument("--threads", type=int, default=0, help="Cycles CPU threads (0: all)")
     p.add_argument("--noise-materials", type=int, default=2,
                    help="materials rendered with a second seed to measure Cycles' noise (default 2)")
@@ -77,7 +81,8 @@ def cmd_validate(args) -> int:
     start = time.perf_counter()
     # Everything that can be checked is checked before the basis build (~1 min) and the renders.
     validate.check_settings(resolution=args.resolution, noise_materials=args.noise_materials,
-                            samples=args.samples, threads=args.threads, reference_workers=args.reference_workers)
+                            samples=args.samples, threads=args.threads, reference_workers=args.reference_workers,
+                            baseline_samples=args.baseline_samples)
     out = Path(args.out).resolve()
     if args.reuse_renders and (out / "jobs.json").is_file():
         validate.read_jobs(out / "jobs.json")
@@ -103,7 +108,8 @@ def cmd_validate(args) -> int:
         except ValueError as exc:
             raise CoreError(str(exc)) from None
     cases = validate.merl_cases(space, names, log=log)
-    renderer = (validate.CyclesRenderer(args.samples, args.threads, log=log, runner=blender_runner())
+    renderer = (validate.CyclesRenderer(args.samples, args.threads, log=log, runner=blender_runner(),
+                                        baseline_samples=args.baseline_samples)
                 if args.renderer == "cycles" else validate.NumpyRenderer(cases))
     report = validate.validate(cases, args.hdri, out, resolution=args.resolution, renderer=renderer,
                                noise_materials=args.noise_materials, log=log, reuse_renders=args.reuse_renders,

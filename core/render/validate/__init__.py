@@ -49,6 +49,7 @@ from .quadrature import (
     render_references,
 )
 from .renderers import (
+    DEFAULT_BASELINE_SAMPLES,
     DEFAULT_SAMPLES,
     PROGRESS_MARKER,
     RENDERER_LABELS,
@@ -78,6 +79,7 @@ __all__ = [
     "CONE",
     "DEFAULT_HDRIS",
     "DEFAULT_RESOLUTION",
+    "DEFAULT_BASELINE_SAMPLES",
     "DEFAULT_SAMPLES",
     "FORMAT_VERSION",
     "JOBS_KIND",

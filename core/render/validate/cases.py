@@ -10,6 +10,7 @@ from pathlib import Path
 from .. import hdri
 from .. import reference as render_mod
 from ...bake.lobes import Bake, BakeBasis, bake_error, fit, fit_principled
+from ...space.basis import one_blas_thread
 
 
 # --------------------------------------------------------------------------------------------------
@@ -61,35 +62,73 @@ def select_materials(names, spec: str | int | None = "all") -> list[str]:
     return wanted
 
 
-def merl_cases(space, names=None, log=None) -> list[MaterialCase]:
+def merl_cases(space, names=None, log=None, workers: int = 0) -> list[MaterialCase]:
     """Cases for training materials of a PC space, as the survey showed them: 5-component reconstructions.
 
     For each name (default: all of ``space.training_names_``) the table is
     ``space.reconstruct(space.training_coefficients_[i])`` (1/sr; cells outside the basis are 0, as in
     the survey's renders); the bake and the baseline are fitted on the space's cells
     (:meth:`.bake.BakeBasis.for_space`). The reference is the table itself, nearest cell.
+
+    The fits (mostly the baseline's least squares, ~1-2 s a material) run in ``workers`` processes
+    (0: one per CPU core; the ``fork`` start method, else in this process); each fit depends on its
+    material alone, so the cases are the same whichever process fitted them.
     """
+    import multiprocessing
+    import os
+
     names = list(space.training_names_) if names is None else list(names)
-    basis = BakeBasis.for_space(space)
+    _FIT_STATE.update(space=space, basis=BakeBasis.for_space(space), names=names)
+    n = min(int(workers) or os.cpu_count() or 1, len(names))
+    try:
+        if n > 1 and "fork" in multiprocessing.get_all_start_methods():
+            with multiprocessing.get_context("fork").Pool(n) as pool:
+                fitted = dict(_logged(pool.imap_unordered(_fit_case, range(len(names))), names, log))
+        else:
+            fitted = dict(_logged(map(_fit_case, range(len(names))), names, log))
+    finally:
+        _FIT_STATE.clear()
     cases = []
     for k, name in enumerate(names):
-        i = list(space.training_names_).index(name)
-        table, _ = space.reconstruct(space.training_coefficients_[i])
-        start = time.perf_counter()
+        bake, principled, info = fitted[k]
+        table, _ = space.reconstruct(space.training_coefficients_[info["index"]])
+        cases.append(MaterialCase(name, render_mod.merl_brdf(table), bake, principled, info))
+    return cases
+
+
+#: What the forked fitting workers inherit (set just before the pool starts, cleared after).
+_FIT_STATE: dict = {}
+
+
+def _fit_case(k: int):
+    """``(k, (bake, baseline parameters, info))`` for the k-th name of :data:`_FIT_STATE`."""
+    space, basis, name = _FIT_STATE["space"], _FIT_STATE["basis"], _FIT_STATE["names"][k]
+    i = list(space.training_names_).index(name)
+    table, _ = space.reconstruct(space.training_coefficients_[i])
+    start = time.perf_counter()
+    # One BLAS thread: the fits run one per core, and BLAS threads on top only spin (a serial fit on
+    # two cores took 9.1 s for 8 materials with OpenBLAS threads, 6.0 s without).
+    with one_blas_thread():
         bake = fit(table, basis, provenance={"material": name, "source": "5-component reconstruction"})
         principled = fit_principled(table, basis)
         bake_rel, _ = bake_error(bake, table, basis)
-        info = {
-            "index": i,
-            "bake_relative_error": float(bake_rel),
-            "principled_relative_error": float(principled["relative_error"]),
-            "fit_seconds": round(time.perf_counter() - start, 2),
-        }
-        cases.append(MaterialCase(name, render_mod.merl_brdf(table), bake, principled, info))
+    info = {
+        "index": i,
+        "bake_relative_error": float(bake_rel),
+        "principled_relative_error": float(principled["relative_error"]),
+        "fit_seconds": round(time.perf_counter() - start, 2),
+    }
+    return k, (bake, principled, info)
+
+
+def _logged(results, names, log):
+    """Pass ``(k, fitted)`` pairs through, logging one progress line per fitted material."""
+    for done, (k, fitted) in enumerate(results, 1):
         if log:
-            log(f"[{k + 1}/{len(names)}] fitted {name}: relative error bake {bake_rel:.3f}, "
+            _, principled, info = fitted
+            log(f"[{done}/{len(names)}] fitted {names[k]}: relative error bake {info['bake_relative_error']:.3f}, "
                 f"Principled {principled['relative_error']:.3f}")
-    return cases
+        yield k, fitted
 
 
 def find_hdri(name: str) -> Path:

@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.sparse import csc_matrix
 
 from .. import hdri
 from .. import reference as render_mod
@@ -158,17 +159,17 @@ class _GenericKernel:
 
     def start(self, wo_local: np.ndarray, n_envs: int = 1) -> None:
         self.wo = wo_local
-        self.acc = [np.zeros((len(wo_local), 3)) for _ in range(n_envs)]
+        self.n_envs = n_envs
+        self.acc = np.zeros((len(wo_local), 3 * n_envs))
 
-    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: list) -> None:
-        """Add pairs (point indices p, sorted; local wi); ``light_cos``: per environment, L cos_i dOmega (K, 3)."""
+    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: np.ndarray) -> None:
+        """Add pairs (point indices p, sorted; local wi); ``light_cos`` (K, 3 x environments): L cos_i dOmega."""
         value = np.asarray(self.f(wi_local, self.wo[p]), dtype=np.float64)
-        for acc, lc in zip(self.acc, light_cos):
-            acc += _segment_sum(p, value * lc, len(self.wo))
+        self.acc += _segment_sum(p, np.tile(value, self.n_envs) * light_cos, len(self.wo))
 
     def finish(self) -> list:
         """The sums (P, 3), one per environment."""
-        return self.acc
+        return [self.acc[:, 3 * e : 3 * e + 3] for e in range(self.n_envs)]
 
 
 class _BakeKernel:
@@ -196,8 +197,15 @@ class _BakeKernel:
     def _lambda(self, c: np.ndarray) -> np.ndarray:
         """GGX Smith Lambda (len(c), n) of each lobe, as :func:`.analytic.smith_lambda`; inf at or below the horizon."""
         x = self.a2 * self._tan2(c)[:, None]
-        lam = 0.5 * x / (1.0 + np.sqrt(1.0 + x))
-        return np.where((c > 0.0)[:, None], lam, np.inf)
+        # 0.5 x / (1 + sqrt(1 + x)) in place, in the same order of operations: these (pairs x lobes)
+        # arrays are a large part of a reference's cost.
+        root = x + 1.0
+        np.sqrt(root, out=root)
+        root += 1.0
+        x *= 0.5
+        x /= root
+        x[c <= 0.0] = np.inf
+        return x
 
     def start(self, wo_local: np.ndarray, n_envs: int = 1) -> None:
         self.wo = wo_local
@@ -205,9 +213,10 @@ class _BakeKernel:
         self.cos_o = cos_o
         self.lam_o = self._lambda(cos_o)
         self.weights = self.bake.weights_at(cos_o)[:, self.lobes]  # (P, lobes, 3)
-        self.acc = [np.zeros(self.weights.shape) for _ in range(n_envs)]
+        n_points, n_lobes, _ = self.weights.shape
+        self.acc = np.zeros((n_points, n_lobes, n_envs, 3))
 
-    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: list) -> None:
+    def add(self, p: np.ndarray, wi_local: np.ndarray, light_cos: np.ndarray) -> None:
         wo = self.wo[p]
         cos_i, cos_o = wi_local[:, 2], wo[:, 2]
         h = wi_local + wo
@@ -232,11 +241,18 @@ class _BakeKernel:
             np.divide(d, g, out=d)
             scale = np.where(valid & (cos_h > 0.0), 1.0 / (4.0 * np.maximum(cos_i * cos_o, _TINY)), 0.0)
             np.multiply(d, scale[:, None], out=basis[:, col:])
-        for acc, lc in zip(self.acc, light_cos):
-            acc += _segment_sum(p, basis[:, :, None] * lc[:, None, :], len(self.wo))
+        # sum_pairs basis[k, j] light_cos[k, c] per point, for all environments in one sparse product:
+        # column k of the (points x lobes, pairs) matrix holds pair k's lobe values in its point's rows,
+        # so no (pairs x lobes x channels) temporary is made (that product was most of a bake's cost).
+        n_lobes = basis.shape[1]
+        rows = (p[:, None] * n_lobes + np.arange(n_lobes)).ravel()
+        spread = csc_matrix((basis.ravel(), rows, np.arange(0, basis.size + 1, n_lobes)),
+                            shape=(len(self.wo) * n_lobes, len(p)))
+        sums = spread @ light_cos  # (points x lobes, environments x 3)
+        self.acc += sums.reshape(self.acc.shape)
 
     def finish(self) -> list:
-        return [np.einsum("pjc,pjc->pc", acc, self.weights) for acc in self.acc]
+        return [np.einsum("pjc,pjc->pc", self.acc[:, :, e], self.weights) for e in range(self.acc.shape[2])]
 
 
 def _kernel(brdf):
@@ -295,7 +311,9 @@ def render_references(
     camera = render_mod.Camera() if camera is None else camera
     mask, normals, directions = render_mod.trace(camera)
     backgrounds = [hdri.sample_bilinear(e, directions) for e in envs]
-    pyramids = [_Pyramid(e, base_height) for e in envs]
+    # One pyramid of the environments side by side in the channels (H, 2H, 3 x environments): one
+    # gather per node serves them all.
+    pyramid = _Pyramid(np.concatenate(envs, axis=2), base_height)
     n_all = normals[mask]
     wo_all = -directions[mask]
     outs = [[np.zeros((len(n_all), 3)) for _ in kernels] for _ in envs]  # [environment][brdf]
@@ -308,7 +326,7 @@ def render_references(
         height *= 2
     rows0, cols0 = np.divmod(np.arange(h0 * 2 * h0), 2 * h0)
     dirs0 = levels[h0].directions(rows0, cols0)
-    light0 = [pyr.radiance(rows0, cols0, h0) * levels[h0].omega[rows0][:, None] for pyr in pyramids]
+    light0 = pyramid.radiance(rows0, cols0, h0) * levels[h0].omega[rows0][:, None]
     cos_cone0 = math.cos(min(cone * np.pi / h0, np.pi))
 
     for start in range(0, len(n_all), chunk_points):  # a loop over chunks of points, vectorised inside
@@ -322,14 +340,14 @@ def render_references(
         for k in kernels:
             k.start(wo_local, len(envs))
 
-        def add_leaves(p, dirs, lights):
-            """Add the pairs (points p, world directions dirs; radiance x solid angle per env) to every kernel."""
+        def add_leaves(p, dirs, light):
+            """Add the pairs (points p, world directions dirs; radiance x solid angle (K, 3 x envs)) to every kernel."""
             wi_local = np.stack([_dot_rows(t[p], dirs), _dot_rows(b[p], dirs), _dot_rows(n[p], dirs)], axis=1)
             up = wi_local[:, 2] > 0.0
             if not up.all():
-                p, wi_local, lights = p[up], wi_local[up], [light[up] for light in lights]
+                p, wi_local, light = p[up], wi_local[up], light[up]
             if p.size:
-                light_cos = [light * wi_local[:, 2:3] for light in lights]
+                light_cos = light * wi_local[:, 2:3]
                 for k in kernels:
                     k.add(p, wi_local, light_cos)
 
@@ -339,7 +357,7 @@ def render_references(
         if finest_height == h0:
             near[:] = False
         leaf_p, leaf_e = np.nonzero(~near & up0)  # row-major: sorted by point
-        add_leaves(leaf_p, dirs0[leaf_e], [light[leaf_e] for light in light0])
+        add_leaves(leaf_p, dirs0[leaf_e], light0[leaf_e])
         p, e = np.nonzero(near)
         rows, cols = rows0[e], cols0[e]
         height = h0
@@ -357,8 +375,7 @@ def render_references(
             else:
                 near, leaf = None, slice(None)
             omega = level.omega[rows[leaf]][:, None]
-            lights = [pyr.radiance(rows[leaf], cols[leaf], height) * omega for pyr in pyramids]
-            add_leaves(p[leaf], dirs[leaf], lights)
+            add_leaves(p[leaf], dirs[leaf], pyramid.radiance(rows[leaf], cols[leaf], height) * omega)
             if near is None:
                 break
             p, rows, cols = p[near], rows[near], cols[near]

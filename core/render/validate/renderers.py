@@ -25,9 +25,13 @@ from ...errors import CoreError, UsageError
 from .cases import MaterialCase
 from .quadrature import render_reference
 
-#: Cycles samples per pixel. At 64 x 64 the seed-to-seed mean CIEDE2000 is ~0.2-0.5 at 512 spp (see the
-#: report's ``noise``), well below the thresholds; the render of a bake then takes 2-5 s on two cores.
+#: Cycles samples per pixel of the bake's renders. At 64 x 64 the seed-to-seed mean CIEDE2000 is ~0.2-0.5
+#: at 512 spp (see the report's ``noise``), well below the thresholds; a render then takes ~2 s on two cores.
 DEFAULT_SAMPLES = 512
+#: Samples per pixel of the Principled baseline's renders. Its error is 2-13 CIEDE2000, so a quarter of
+#: the bake's samples (seed-to-seed noise ~0.6 instead of ~0.3, measured in the report's ``noise``) moves
+#: its score by less than a twentieth, at a quarter of the cost: the baseline was 45 % of Cycles' time.
+DEFAULT_BASELINE_SAMPLES = 128
 
 
 # --------------------------------------------------------------------------------------------------
@@ -134,21 +138,27 @@ class CyclesRenderer:
     adaptive sampling, no denoising), ``threads`` (0: all cores), ``timeout`` in seconds for the whole
     subprocess. :meth:`start` writes the job list (see :func:`validate`) to ``jobs_path`` and runs
     ``runner JOBS.json`` in the background (it writes one 32-bit float EXR per job); calling the renderer
-    waits for the result. Blender's user folders are redirected to a temporary folder, so no user
+    waits for the result. ``baseline_samples``: samples per pixel of the Principled baseline's jobs
+    (default: ``samples``); every job carries its own count (:meth:`samples_for`). Blender's user folders are redirected to a temporary folder, so no user
     preference or add-on changes what is rendered.
     """
 
     name = "cycles"
 
     def __init__(self, samples: int = DEFAULT_SAMPLES, threads: int = 0, timeout: float = 6 * 3600, log=None, *,
-                 runner: Sequence[str | os.PathLike]):
+                 runner: Sequence[str | os.PathLike], baseline_samples: int | None = None):
         self.samples = int(samples)
+        self.baseline_samples = self.samples if baseline_samples is None else int(baseline_samples)
         self.threads = int(threads)
         self.timeout = float(timeout)
         self.log = log
         self.runner = tuple(os.fspath(part) for part in runner)
         if not self.runner:
             raise UsageError("CyclesRenderer needs a runner: the bpy Python and the script that renders a job list")
+
+    def samples_for(self, kind: str) -> int:
+        """Samples per pixel of a job of ``kind`` ("bake" or "principled")."""
+        return self.baseline_samples if kind == "principled" else self.samples
 
     def start(self, manifest: dict, jobs_path: Path, log=None) -> _CyclesRun:
         """Write the jobs file and start rendering; returns a handle whose ``result()`` waits.

@@ -69,6 +69,7 @@ def make_report(cases, results, hdri_paths, camera, renderer, render_result, tim
         "settings": {
             "renderer": getattr(renderer, "name", type(renderer).__name__),
             "samples": getattr(renderer, "samples", None),
+            "baseline_samples": getattr(renderer, "baseline_samples", None),
             "resolution": [camera.width, camera.height],
             "camera": _camera_dict(camera),
             "hdris": hdri_paths,

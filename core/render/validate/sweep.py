@@ -94,7 +94,9 @@ def validate(
     log = _locked(log or (lambda message: None))
     check_settings(resolution=resolution, noise_materials=noise_materials,
                    samples=getattr(renderer, "samples", None), threads=getattr(renderer, "threads", None),
-                   reference_workers=reference_workers)
+                   reference_workers=reference_workers,
+                   baseline_samples=getattr(renderer, "baseline_samples", None))
+    samples_for = getattr(renderer, "samples_for", None)
     out = Path(out_dir).resolve()  # the renderer runs in another process, from another folder
     hdri_paths = {}
     for h in hdris:
@@ -142,6 +144,8 @@ def validate(
                         "out": str(out / "renders" / h / f"{_safe(case.name)}.{kind}.s{seed}.exr"),
                         "height": heights[case.name],  # the reference's quadrature level (NumpyRenderer)
                     }
+                    if samples_for is not None:
+                        job["samples"] = samples_for(kind)
                     if kind == "bake":
                         job["lut"] = str(lut_paths[case.name])
                     else:
@@ -266,7 +270,7 @@ MAX_JOBS_BYTES = 64 << 20
 
 
 def check_settings(*, resolution=DEFAULT_RESOLUTION, noise_materials=0, samples=None, threads=None,
-                   reference_workers=None) -> None:
+                   reference_workers=None, baseline_samples=None) -> None:
     """Refuse out-of-range settings in one line (:class:`.errors.UsageError`) before any work starts."""
 
     def need(name, value, lo, hi):
@@ -277,6 +281,8 @@ def check_settings(*, resolution=DEFAULT_RESOLUTION, noise_materials=0, samples=
     need("--noise-materials", noise_materials, 0, 10_000)
     if samples is not None:
         need("--samples", samples, 1, MAX_SAMPLES)
+    if baseline_samples is not None:
+        need("--baseline-samples", baseline_samples, 1, MAX_SAMPLES)
     if threads is not None:
         need("--threads", threads, 0, 1024)
     if reference_workers is not None:
@@ -468,6 +474,7 @@ def _reusable(job: dict, manifest: dict, previous: dict | None, same_bake: dict)
     if (previous.get("hdris") or {}).get(job["hdri"]) != manifest["hdris"][job["hdri"]]:
         return False
     before = next((j for j in previous.get("jobs", []) if j.get("out") == job["out"]), None)
-    if before is None or any(before.get(k) != job.get(k) for k in ("kind", "seed", "material", "hdri", "params")):
+    if before is None or any(before.get(k) != job.get(k)
+                             for k in ("kind", "seed", "material", "hdri", "params", "samples")):
         return False
     return job["kind"] != "bake" or bool(same_bake.get(job["material"]))
