@@ -27,14 +27,14 @@ highlight. No 5-component MERL reconstruction has such a lobe (chrome's sharpest
 r = 0.05); and what remains is measured by the report's ``quadrature`` check: the bake rendered by the
 same quadrature against the bake rendered by Cycles (which integrates GGX lobes exactly, up to noise).
 
-Cost. The nodes depend on the geometry and the levels, not on the BRDF, so :func:`render_references`
-builds them once per (material, HDRI) and sums both the reference and the bake (the ``quadrature``
-check) on them; the bake's sum uses that its weights depend on the view only (:class:`_BakeKernel`:
+Cost. The nodes depend on the geometry and the levels, not on the BRDF or the environment, so
+:func:`render_references` builds them once per material and sums the reference and the bake (the
+``quadrature`` check) on them under every HDRI at once (the HDRIs side by side in one pyramid's
+channels); the bake's sum uses that its weights depend on the view only (:class:`_BakeKernel`:
 weights and the view's Smith Lambda once per point, the lobes of all pairs in one broadcast, lobes of
-zero weight skipped), and the MERL lookup computes the Rusinkiewicz angles from dot products
-(:class:`.render.MerlBRDF`). The images are those of one BRDF at a time to float32 rounding
-(``benchmarks/bench_reference.py`` prints old and new side by side: 2.5 times less CPU, max
-difference 0). :func:`validate` computes the references in one process per core while Cycles renders
+zero weight skipped, the sum over pairs one sparse product), and the MERL lookup computes the
+Rusinkiewicz angles from dot products (:class:`.render.MerlBRDF`). The images are those of one BRDF
+at a time to float32 rounding (``benchmarks/bench_reference.py`` prints old and new side by side). :func:`validate` computes the references in one process per core while Cycles renders
 in its subprocess, and logs progress lines with ETAs.
 
 Units and frames: radiance is linear Rec.709 in the environment's units; directions are world (z-up)
@@ -289,7 +289,7 @@ def render_references(
     finest_height: int = 512,
     base_height: int = BASE_HEIGHT,
     cone: float = CONE,
-    chunk_points: int = 128,
+    chunk_points: int = 32,
 ) -> list:
     """:func:`render_reference` of several BRDFs on one set of quadrature nodes; a list of Renders.
 
@@ -298,6 +298,8 @@ def render_references(
     evaluated once on them: each result equals that BRDF's own :func:`render_reference`. ``env``: one
     environment (returns a list over ``brdfs``) or a list of them, all of one height (returns, per
     environment, a list over ``brdfs``): the BRDF values are then shared by the environments too.
+    ``chunk_points`` surface points are summed at a time: with 32 the (pairs x lobes) temporaries stay
+    in cache (20 % less CPU than 128, measured; each point's sum is the same whatever the chunk).
     """
     multi = isinstance(env, (list, tuple))
     envs = [np.asarray(e, dtype=np.float64) for e in (env if multi else [env])]
@@ -401,7 +403,7 @@ def render_reference(
     finest_height: int = 512,
     base_height: int = BASE_HEIGHT,
     cone: float = CONE,
-    chunk_points: int = 128,
+    chunk_points: int = 32,
 ) -> render_mod.Render:
     """Render the sphere of :mod:`.render` with ``brdf`` under ``env`` by adaptive quadrature.
 

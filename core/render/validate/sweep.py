@@ -411,7 +411,7 @@ class _Progress:
 def _reference_cost(height: int) -> float:
     """Relative cost of a reference at ``height`` rows, for the ETA: each level adds ~0.5 of the base's.
 
-    Measured (64 x 64, two shared cores): ~7.5 CPU s at 64 rows, ~17 at 256, ~30 at 2048.
+    Measured (64 x 64, both HDRIs, two shared cores): ~2.4 CPU s at 64 rows, ~5.1 at 256, ~8.7 at 2048.
     """
     return 1.0 + 0.5 * max(math.log2(max(int(height), 64) / 64), 0.0)
 
