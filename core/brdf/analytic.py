@@ -314,16 +314,26 @@ def microfacet_d(cos_h, alpha, distribution: str = "ggx"):
     return np.where(c > 0.0, d, 0.0)
 
 
+def tan2_theta(cos_theta) -> np.ndarray:
+    """tan^2 of the angle to the normal (float64), with the cosine clamped to [1e-9, 1] (finite at the horizon)."""
+    mu = np.clip(np.asarray(cos_theta, dtype=np.float64), _EPS_COS, 1.0)
+    return (1.0 - mu) * (1.0 + mu) / (mu * mu)
+
+
+def ggx_lambda_of_tan2(tan2: np.ndarray, alpha: float) -> np.ndarray:
+    """GGX Smith Lambda (dimensionless) from :func:`tan2_theta`, for callers that reuse tan^2 over many lobes."""
+    x = alpha * alpha * tan2
+    return 0.5 * x / (1.0 + np.sqrt(1.0 + x))  # = (sqrt(1 + x) - 1) / 2 without cancellation
+
+
 def smith_lambda(cos_theta, alpha, distribution: str = "ggx"):
     """Smith's Lambda(w) (dimensionless) for a direction at ``cos_theta`` to the normal; inf at the horizon."""
     alpha = _check_alpha(alpha)
     distribution = _distribution(distribution)
     c = np.asarray(cos_theta, dtype=np.float64)
-    mu = np.clip(c, _EPS_COS, 1.0)
-    tan2 = (1.0 - mu) * (1.0 + mu) / (mu * mu)
+    tan2 = tan2_theta(c)
     if distribution == "ggx":
-        x = alpha * alpha * tan2
-        lam = 0.5 * x / (1.0 + np.sqrt(1.0 + x))  # = (sqrt(1 + x) - 1) / 2 without cancellation
+        lam = ggx_lambda_of_tan2(tan2, alpha)
     else:
         a = 1.0 / (alpha * np.sqrt(np.maximum(tan2, 1e-300)))
         lam = np.maximum(0.5 * (np.exp(-a * a) / (a * np.sqrt(np.pi)) - erfc(a)), 0.0)

@@ -361,6 +361,11 @@ class _CellGeometry:
         self.cos_theta_h = np.cos(th)
         self.cos_theta_d = np.cos(td)
         self._wi = self._wo = None
+        # Kept for all the lobes evaluated on these cells: tan^2 of both directions and 4 cos_i cos_o
+        # (for GGX shadowing), and each coat's attenuation of its base (many materials share a coat).
+        self._tan2 = None
+        self._four_cos = None
+        self._coat_weights = {}
 
     def directions(self):
         if self._wi is None:
@@ -370,8 +375,24 @@ class _CellGeometry:
 
     def cosine_factor(self, shadowing) -> np.ndarray:
         """``shadowing(cos_i, cos_o) / (4 cos_i cos_o)`` per cell (N,), 0 below the horizon."""
-        ci, co = self.ci, self.co
-        return np.where(self.valid, shadowing(ci, co) / (4.0 * np.maximum(ci * co, 1e-300)), 0.0)
+        if self._four_cos is None:
+            self._four_cos = 4.0 * np.maximum(self.ci * self.co, 1e-300)
+        return np.where(self.valid, shadowing(self.ci, self.co) / self._four_cos, 0.0)
+
+    def ggx_factor(self, alpha: float) -> np.ndarray:
+        """:meth:`cosine_factor` of GGX's :func:`.analytic.smith_g2`, bit for bit, from the kept tan^2."""
+        if self._tan2 is None:
+            self._tan2 = (A.tan2_theta(self.ci), A.tan2_theta(self.co))
+        # Below the horizon smith_lambda is inf (G2 = 0); those cells are 0 here whatever G2 is.
+        lam_i, lam_o = (A.ggx_lambda_of_tan2(t, alpha) for t in self._tan2)
+        return self.cosine_factor(lambda ci, co: 1.0 / (1.0 + lam_i + lam_o))
+
+    def coat_weight(self, coated: A.Coated) -> np.ndarray:
+        """``(1 - E(cos_i)) (1 - E(cos_o))`` (N, 3) of a coated lobe, as :meth:`.analytic.Coated.base_weight`."""
+        key = coated.coat
+        if key not in self._coat_weights:
+            self._coat_weights[key] = (1.0 - coated.coat_albedo(self.ci)) * (1.0 - coated.coat_albedo(self.co))
+        return self._coat_weights[key]
 
 
 def _evaluate(brdf, geo: _CellGeometry) -> np.ndarray:
@@ -382,9 +403,7 @@ def _evaluate(brdf, geo: _CellGeometry) -> np.ndarray:
             out += _evaluate(lobe, geo)
         return out
     if isinstance(brdf, A.Coated):
-        # Same as Coated.base_weight, from the cached cosines instead of the direction vectors.
-        weight = (1.0 - brdf.coat_albedo(geo.ci)) * (1.0 - brdf.coat_albedo(geo.co))
-        return _evaluate(brdf.coat, geo) + weight * _evaluate(brdf.base, geo)
+        return _evaluate(brdf.coat, geo) + geo.coat_weight(brdf) * _evaluate(brdf.base, geo)
     if isinstance(brdf, A.Lambertian):
         value = np.array(brdf.albedo_rgb) / np.pi
         if geo.all_valid:  # a read-only broadcast view: no (N, 3) array is written for a constant
@@ -394,7 +413,7 @@ def _evaluate(brdf, geo: _CellGeometry) -> np.ndarray:
         a, dist = brdf.alpha, brdf.distribution
         d = A.microfacet_d(geo.cos_theta_h, a, dist)
         f = brdf.fresnel(geo.cos_theta_d) * np.array(brdf.tint_rgb)  # (90, 3)
-        g = geo.cosine_factor(lambda ci, co: A.smith_g2(ci, co, a, dist))
+        g = geo.ggx_factor(a) if dist == "ggx" else geo.cosine_factor(lambda ci, co: A.smith_g2(ci, co, a, dist))
         # D(theta_h) F(theta_d) as one (90 * 90, 3) table: a single gather per cell instead of two.
         df = (d[:, None, None] * f[None, :, :]).reshape(-1, 3)
         return g[:, None] * df[geo.i_angles]
