@@ -373,6 +373,11 @@ def start_from_library(material, loaded, name: str) -> None:
 START_PROPERTY = "perceptual_start"
 
 
+def remember_start(material, record: dict) -> None:
+    """Record an own or file start on the material (``source``, ``status``, ``lab``, ``space_fingerprint``, ...)."""
+    material[START_PROPERTY] = json.dumps(record)
+
+
 def recorded_start(material, loaded) -> dict | None:
     """The start recorded for the material's current source in ``loaded``'s space, or None."""
     raw = material.get(START_PROPERTY)
@@ -486,11 +491,15 @@ def apply_preset(material, loaded, preset) -> None:
     fails before the material is touched (:func:`core.edit.presets.state_of`).
     """
     state = core_presets.state_of(loaded.space, preset)
+    if preset.start is not None:  # a start of its own: recorded, so the sliders solve from it (and Reset)
+        remember_start(material, {"source": state.source, "status": f"the start of preset {preset.name!r}",
+                                  "lab": state.start.tolist(), "space_fingerprint": loaded.fingerprint})
     _restart(material, loaded, state, f"preset {preset.name!r}", path_from_start=True)
 
 
 def preset_from_state(material, loaded, name: str, description: str = ""):
-    """A :class:`core.edit.presets.Preset` of the material's edit: targets where the sliders left the source."""
+    """A :class:`core.edit.presets.Preset` of the material's edit: targets where the sliders left the start
+    (a library material, or the material's own or file start, which then applies in this space only)."""
     return core_presets.from_state(edit_state(material, loaded), name, description, loaded.fingerprint)
 
 

@@ -62,6 +62,7 @@ class PresetInfo:
     space: str  # "human", "predicted", "any", or "?" when unreadable
     source: str
     error: str | None = None
+    start_space: str = ""  # the fingerprint of the space an own start was made in ("" for a library source)
 
 
 _preset_info_cache: dict[tuple, PresetInfo] = {}
@@ -84,9 +85,12 @@ def preset_info(path: Path) -> PresetInfo:
             if not isinstance(data, dict):
                 raise ValueError("not a JSON object")
             name, space, source = data.get("name"), data.get("space", "any"), data.get("source")
+            start = data.get("start")
+            start_space = start.get("space_fingerprint") if isinstance(start, dict) else ""
             info = PresetInfo(name if isinstance(name, str) and name else path.stem,
                               space if space in _SPACE_WORDS else "?", source if isinstance(source, str) else "",
-                              None if space in _SPACE_WORDS else f"unknown space kind {space!r}")
+                              None if space in _SPACE_WORDS else f"unknown space kind {space!r}",
+                              start_space if isinstance(start_space, str) else "?")
     except (OSError, ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         return PresetInfo(path.stem, "?", "", f"not a readable preset ({type(exc).__name__})")
     _preset_info_cache[key] = info
@@ -105,6 +109,8 @@ def preset_fit(info: PresetInfo, loaded) -> str | None:
     kind = loaded.space.score_kind
     if info.space not in ("any", kind):
         return f"for a {_SPACE_WORDS[info.space]} space"
+    if info.start_space:
+        return None if info.start_space == loaded.fingerprint else "made from an own start in another space"
     if info.source not in loaded.space.library_names:
         return f"needs {info.source!r}, not in this library"
     return None

@@ -175,10 +175,6 @@ def read_principled(material) -> tuple[dict, list[str]]:
 # Starting
 
 
-def _remember(material, record: dict) -> None:
-    material[START_PROPERTY] = json.dumps(record)
-
-
 def restart(material, loaded) -> bool:
     """Reset to the last start made from the material or a file (if that is the current source); True if done."""
     record = live.recorded_start(material, loaded)
@@ -207,7 +203,7 @@ def start_from_material(material, loaded):
     source = f"{material.name} (its Principled BSDF)"
     status = "; ".join([start.summary(), *notes, *start.notes])
     live.start_at(material, loaded, start.lab, source, status)
-    _remember(material, {"source": source, "status": status, "lab": start.lab.tolist(), "inputs": values,
+    live.remember_start(material, {"source": source, "status": status, "lab": start.lab.tolist(), "inputs": values,
                          "delta_e": start.delta_e, "space_fingerprint": loaded.fingerprint})
     _set_comparison(material, start)
     return start
@@ -222,7 +218,7 @@ def start_from_file(material, loaded, path: Path) -> str:
     lab, distance = into_hull(space, space.basis.to_lab(project_file(space.basis, Path(path))))
     status = f"started from {Path(path).name}" + (" (moved into the space of real materials)" if distance > 1e-9 else "")
     live.start_at(material, loaded, lab, Path(path).name, status)
-    _remember(material, {"source": Path(path).name, "status": status, "lab": lab.tolist(), "file": str(path),
+    live.remember_start(material, {"source": Path(path).name, "status": status, "lab": lab.tolist(), "file": str(path),
                          "space_fingerprint": loaded.fingerprint})
     return status
 

@@ -234,8 +234,33 @@ def test_presets_from_and_to_a_state(space, fingerprint, tmp_path):
     np.testing.assert_allclose(again.lab, state.lab, rtol=0, atol=1e-12)
     np.testing.assert_allclose(again.apply(), state.apply(), rtol=0, atol=1e-9)
     assert set(again.targets) == set(preset.recipe.targets)
-    with pytest.raises(KeyError):
-        presets.from_state(EditState(space, state.start, "my own shader"), "x")
+    assert "start" not in json.loads(path.read_text()) and json.loads(path.read_text())["format_version"] == 1
+
+
+def test_a_preset_of_an_own_start_records_it_and_applies_in_its_space_only(space, fingerprint, tmp_path):
+    """An edit that started from an artist's material has no library source: its preset carries the start."""
+    own = 0.5 * (space.basis.to_lab(space.library_coefficients[2]) + space.basis.to_lab(space.library_coefficients[7]))
+    state = EditState(space, own, "Material (its Principled BSDF)")
+    state.set_colour(saturation=1.3)
+    state.set_attribute("glossy", 0.7)
+    path = tmp_path / "own.json"
+    presets.save(path, presets.from_state(state, "own", fingerprint=fingerprint))
+    data = json.loads(path.read_text())
+    assert data["format_version"] == 2 and data["source"] == "Material (its Principled BSDF)"
+    np.testing.assert_array_equal(data["start"]["lab"], own)
+    loaded = presets.load(path, attributes=space.attributes)
+    again = presets.state_of(space, loaded)  # its stored result, checked against the recorded start
+    np.testing.assert_array_equal(again.start, own)
+    np.testing.assert_allclose(again.apply(), state.apply(), rtol=0, atol=1e-9)
+    fresh = presets.state_of(space, presets.Preset(loaded.name, loaded.source, loaded.recipe, start=loaded.start))
+    np.testing.assert_array_equal(fresh.start, own)  # without a result: the recipe solved from the same start
+    assert set(fresh.targets) == set(loaded.recipe.targets) >= {"glossy"}
+    elsewhere = dict(loaded.start, space_fingerprint="another space")
+    with pytest.raises(presets.PresetError, match="made in another space.*applies only there"):
+        presets.state_of(space, presets.Preset("own", loaded.source, loaded.recipe, start=elsewhere))
+    outside = dict(loaded.start, lab=(np.asarray(own) * [[40.0, 1.0, 1.0]]).tolist())
+    with pytest.raises(presets.PresetError, match="outside the space's hull"):
+        presets.state_of(space, presets.Preset("own", loaded.source, loaded.recipe, start=outside))
 
 
 def test_a_preset_without_result_is_solved_like_apply(space):

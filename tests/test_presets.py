@@ -44,7 +44,12 @@ def _write(tmp_path, data):
     "change, message",
     [
         ({"kind": "other"}, "'kind' must be"),
-        ({"format_version": 2}, "format_version 2 is not supported"),
+        ({"format_version": 3}, "format_version 3 is not supported"),
+        ({"format_version": True}, "format_version True is not supported"),
+        ({"start": {"lab": [[0, 0, 0]] * 5, "space_fingerprint": "x"}}, "'start' needs format_version 2"),
+        ({"format_version": 2, "start": {"lab": [[0, 0]] * 5, "space_fingerprint": "x"}}, "start.lab"),
+        ({"format_version": 2, "start": {"lab": [[0, 0, 0]] * 5}}, "start.space_fingerprint"),
+        ({"format_version": 2, "start": []}, "'start' must be an object"),
         ({"source": ""}, "'source' must be a non-empty string"),
         ({"space": "rated"}, "'space' must be one of"),
         ({"recipe": {"targets": {"metallic": 1.5}}}, r"recipe.targets.metallic must be a number in \[0.0, 1.0\]"),

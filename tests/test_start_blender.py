@@ -118,6 +118,26 @@ def _():
     return {"before": before, "after": state(red)}
 
 
+@step("own_preset")
+def _():
+    import json
+    edited = state(red)
+    saved = bpy.ops.appearance.save_preset(name="My Red Glossy", description="from my own material")
+    path = addon.operators.user_presets_dir() / "my-red-glossy.json"
+    data = json.loads(path.read_text())
+    menu = [kw.get("text") for _, m, args, kw in bh.draw_panel(bpy.types.APPEARANCE_MT_presets, bpy.context)
+            if m == "operator" and list(args) == ["appearance.load_preset"]]
+    bpy.ops.appearance.choose_source(source="m03")  # somewhere else, then the preset back
+    elsewhere = state(red)
+    loaded = bpy.ops.appearance.load_preset(filepath=str(path))
+    applied = state(red)
+    red.perceptual.glossy = max(0.0, red.perceptual.glossy - 0.3)
+    live.flush()
+    return {"saved": sorted(saved), "format_version": data["format_version"], "start_lab": data["start"]["lab"],
+            "source": data["source"], "menu": menu, "elsewhere": elsewhere, "loaded": sorted(loaded),
+            "applied": applied, "edited": edited, "moved": state(red)}
+
+
 @step("reset")
 def _():
     started = result["steps"]["start"]["state"]
@@ -217,6 +237,18 @@ def test_a_slider_moves_the_material_from_its_own_start(run):
     s = steps(run, "slider")
     assert s["before"]["lab"] == steps(run, "start")["state"]["lab"]  # the edit began at the user's material
     assert s["after"]["lab"] != s["before"]["lab"]
+
+
+def test_an_edit_of_an_own_start_saves_as_a_preset_that_brings_it_back(run):
+    o = steps(run, "own_preset")
+    assert o["saved"] == ["FINISHED"] and o["format_version"] == 2
+    assert o["source"] == "My Red (its Principled BSDF)" and "My Red Glossy (predicted)" in o["menu"]
+    start = steps(run, "start")["state"]
+    # The preset's start is the material's own (the panel's Lab: float32, shown here to 4 decimals).
+    assert [v for row in o["start_lab"] for v in row] == pytest.approx(start["lab"], abs=1e-3)
+    assert o["elsewhere"]["source"] == "m03" and o["loaded"] == ["FINISHED"]
+    assert o["applied"]["source"] == o["source"] and o["applied"]["lab"] == pytest.approx(o["edited"]["lab"], abs=1e-3)
+    assert o["moved"]["lab"] != o["applied"]["lab"] and "Traceback" not in o["moved"]["status"]
 
 
 def test_reset_returns_to_the_material_and_revert_restores_the_tree_exactly(run):

@@ -5,6 +5,11 @@ sliders' [0, 1] scale, held attributes, hue shift, saturation and lightness) and
 per-component CIELab coordinates with the space they came from. A recipe without a result is portable
 between spaces; a result is only reused in the space whose fingerprint it records.
 
+An edit that started from an artist's own material or a file has no library source: its preset
+(``format_version`` 2) records that start instead, ``"start": {"lab": [[L, a, b] x 5],
+"space_fingerprint": "...", "space_label": "..."}``, and applies in that space only, since coordinates
+mean nothing in another. Library presets are written as version 1, which readers of either version read.
+
     {"kind": "perceptual-preset", "format_version": 1, "name": "...", "space": "human" | "predicted" | "any",
      "source": "red-fabric2", "recipe": {"targets": {...}, "hold": {...}, "hue_shift_deg": 0, "saturation": 1,
                 "lightness": 1},
@@ -29,7 +34,10 @@ from ..space.control import ControlSpace, coordinates
 from .state import LAB_LIMIT, EditOutcome, EditState, colour_adjusted
 
 KIND = "perceptual-preset"
-FORMAT_VERSION = 1
+#: Version 2 adds ``start`` (an edit's own start, see the module docstring); version 1 is what a library
+#: preset is written as. Both are read.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 SPACES = ("human", "predicted", "any")
 
 
@@ -58,9 +66,12 @@ class Preset:
     space: str = "any"
     description: str = ""
     result: dict | None = None
+    start: dict | None = None  # an own start (lab, space_fingerprint, space_label) instead of a library source
 
     def to_json(self) -> str:
-        data = {"kind": KIND, "format_version": FORMAT_VERSION, **asdict(self)}
+        data = {"kind": KIND, "format_version": 2 if self.start else 1, **asdict(self)}
+        if self.start is None:
+            del data["start"]
         return json.dumps(data, indent=1, sort_keys=True)
 
 
@@ -80,9 +91,10 @@ def parse(data: dict, source: str = "preset", attributes=None) -> Preset:
         _fail(source, "a preset must be a JSON object")
     if data.get("kind") != KIND:
         _fail(source, f"'kind' must be {KIND!r}, got {data.get('kind')!r}")
-    if data.get("format_version") != FORMAT_VERSION:
-        _fail(source, f"format_version {data.get('format_version')!r} is not supported "
-                      f"(this code reads {FORMAT_VERSION})")
+    version = data.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        _fail(source, f"format_version {version!r} is not supported "
+                      f"(this code reads {', '.join(map(str, READABLE_VERSIONS))})")
     for key in ("name", "source"):
         if not isinstance(data.get(key), str) or not data[key]:
             _fail(source, f"{key!r} must be a non-empty string")
@@ -110,8 +122,24 @@ def parse(data: dict, source: str = "preset", attributes=None) -> Preset:
     result = data.get("result")
     if result is not None:
         _check_result(result, source)
+    start = data.get("start")
+    if start is not None:
+        if version < 2:
+            _fail(source, "'start' needs format_version 2")
+        _check_start(start, source)
     return Preset(data["name"], data["source"], Recipe(dict(targets), dict(hold), hue, saturation, lightness),
-                  data.get("space", "any"), description, result)
+                  data.get("space", "any"), description, result, start)
+
+
+def _check_start(start, source) -> None:
+    """Types of an own start: ``lab`` rows and the fingerprint (and label) of the space it was made in."""
+    if not isinstance(start, dict):
+        _fail(source, "'start' must be an object with 'lab' and 'space_fingerprint'")
+    _lab_rows(start.get("lab"), "start.lab", source)
+    if not isinstance(start.get("space_fingerprint"), str) or not start["space_fingerprint"]:
+        _fail(source, "'start.space_fingerprint' must be a non-empty string")
+    if not isinstance(start.get("space_label", ""), str):
+        _fail(source, "'start.space_label' must be a string")
 
 
 def _lab_rows(value, where: str, source) -> None:
@@ -177,10 +205,32 @@ def _check_kind(space: ControlSpace, preset: Preset) -> None:
         raise PresetError(f"preset {preset.name!r} is for a {preset.space} space; this one is {space.score_kind}")
 
 
+def source_lab(space: ControlSpace, preset: Preset) -> np.ndarray:
+    """Per-component Lab (K, 3) where the preset's edit starts in ``space``: its library source or own start.
+
+    Raises ``KeyError`` for a source missing from the library, :class:`PresetError` for an own start made
+    in another space or lying outside this one's hull (edited or damaged).
+    """
+    if preset.start is None:
+        return space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
+    start, name = preset.start, f"preset {preset.name!r}"
+    if start["space_fingerprint"] != space.fingerprint():
+        made_in = f" '{start['space_label']}'" if start.get("space_label") else ""
+        raise PresetError(f"{name} starts from {preset.source!r}, a start of its own made in another space{made_in}, "
+                          f"and applies only there: load that space, or save the preset from a library material")
+    lab = np.asarray(start["lab"], dtype=np.float64)
+    if lab.shape != (space.basis.n_components, 3):
+        raise PresetError(f"{name}: its start has {len(lab)} components, this space {space.basis.n_components}")
+    # 1e-6 in coordinates (L / 100): a start is moved inside the hull up to that rounding.
+    if not space.hull.contains(coordinates(lab)[None], tol=1e-6)[0]:
+        raise PresetError(f"{name}: its start lies outside the space's hull; it was edited or damaged")
+    return lab
+
+
 def _recipe_state(space: ControlSpace, preset: Preset) -> EditState:
     """A fresh edit of the preset's source with its holds and colour controls, nothing solved yet."""
     r = preset.recipe
-    state = EditState.from_library(space, preset.source, hold=r.hold)  # KeyError for a source it lacks
+    state = EditState(space, source_lab(space, preset), preset.source, hold=r.hold)
     state.set_colour(r.hue_shift_deg, r.saturation, r.lightness)
     return state
 
@@ -201,7 +251,8 @@ def apply(space: ControlSpace, preset: Preset) -> tuple[Preset, EditOutcome]:
         "reached": outcome.reached,
         "at_boundary": outcome.at_boundary,
     }
-    return Preset(preset.name, preset.source, preset.recipe, preset.space, preset.description, result), outcome
+    return Preset(preset.name, preset.source, preset.recipe, preset.space, preset.description, result,
+                  preset.start), outcome
 
 
 def state_of(space: ControlSpace, preset: Preset) -> EditState:
@@ -209,8 +260,8 @@ def state_of(space: ControlSpace, preset: Preset) -> EditState:
     (:func:`stored_result`), else its recipe solved afresh.
 
     The recipe's targets are the sliders set; their values are what the sliders show. Raises
-    :class:`PresetError` (a preset for another kind of space, a damaged result) or ``KeyError`` (a source
-    missing from the library) before anything is returned.
+    :class:`PresetError` (a preset for another kind of space, a damaged result, an own start made in
+    another space) or ``KeyError`` (a source missing from the library) before anything is returned.
     """
     state = _recipe_state(space, preset)
     stored = stored_result(space, preset)  # raises PresetError for an edited or damaged one
@@ -233,19 +284,23 @@ def state_of(space: ControlSpace, preset: Preset) -> EditState:
 
 
 def from_state(state: EditState, name: str, description: str = "", fingerprint: str | None = None) -> Preset:
-    """A :class:`Preset` of an edit of a library material: targets where the sliders left the start, and the result.
+    """A :class:`Preset` of an edit: targets where the sliders left the start, and the result.
 
-    A slider counts as a target when it shows more than 0.001 away from the start's value. Raises
-    ``KeyError`` when the edit's source is not a library material (a preset names one).
-    ``fingerprint``: the space's, when the caller has it already.
+    A slider counts as a target when it shows more than 0.001 away from the start's value. An edit
+    whose source is not a library material (an artist's own material, a file) records its start, so the
+    preset applies in this space only (see the module docstring). ``fingerprint``: the space's, when the
+    caller has it already.
     """
     space = state.space
-    space.library_index(state.source)
+    fingerprint = fingerprint or space.fingerprint()
+    own = None
+    if state.source not in space.library_names:
+        own = {"lab": state.start.tolist(), "space_fingerprint": fingerprint, "space_label": space.label}
     start = state.start_attributes()
     targets = {a: state.sliders[a] for a in space.attributes if abs(state.sliders[a] - start[a]) > 1e-3}
     lab = state.apply()
     result = {
-        "space_fingerprint": fingerprint or space.fingerprint(),
+        "space_fingerprint": fingerprint,
         "space_label": space.label,
         "lab": lab.tolist(),
         "base_lab": state.lab.tolist(),
@@ -255,7 +310,7 @@ def from_state(state: EditState, name: str, description: str = "", fingerprint: 
         "at_boundary": bool(state.at_boundary),
     }
     recipe = Recipe(targets, dict(state.hold), state.hue_shift_deg, state.saturation, state.lightness)
-    return Preset(name, state.source, recipe, space.score_kind, description, result)
+    return Preset(name, state.source or "own start", recipe, space.score_kind, description, result, own)
 
 
 def stored_result(space: ControlSpace, preset: Preset) -> dict | None:
@@ -271,7 +326,7 @@ def stored_result(space: ControlSpace, preset: Preset) -> dict | None:
         return None
     k = space.basis.n_components
     name = f"preset {preset.name!r}"
-    source = space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
+    source = source_lab(space, preset)
     lab = np.asarray(result["lab"], dtype=np.float64)
     base = np.asarray(result["base_lab"], dtype=np.float64) if "base_lab" in result else None
     if lab.shape != (k, 3) or (base is not None and base.shape != (k, 3)):
