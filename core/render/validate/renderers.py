@@ -29,8 +29,9 @@ from .quadrature import render_reference
 #: at 512 spp (see the report's ``noise``), well below the thresholds; a render then takes ~2 s on two cores.
 DEFAULT_SAMPLES = 512
 #: Samples per pixel of the Principled baseline's renders. Its error is 2-13 CIEDE2000, so a quarter of
-#: the bake's samples (seed-to-seed noise ~0.6 instead of ~0.3, measured in the report's ``noise``) moves
-#: its score by less than a twentieth, at a quarter of the cost: the baseline was 45 % of Cycles' time.
+#: the bake's samples (seed-to-seed noise ~0.75 instead of ~0.3, measured in the report's ``noise``)
+#: changes its score little (4 renders measured both ways moved 0.00-0.11, at most 2.28 -> 2.39), at a
+#: quarter of the cost: at 512 spp the baseline took 42 % of Cycles' time.
 DEFAULT_BASELINE_SAMPLES = 128
 
 
