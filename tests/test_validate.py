@@ -511,6 +511,43 @@ def test_each_job_carries_its_kinds_samples_and_a_new_baseline_count_rerenders_t
         run(0)
 
 
+def test_reuse_compares_each_jobs_own_samples_and_reads_job_lists_from_before_per_job_counts(
+        analytic_cases, tmp_path):
+    """A job list written before jobs carried ``samples`` rendered every job at the list's count: renders
+    at the count asked for now stand; a new bake count re-renders the bake only."""
+    hdri_path = tmp_path / "sky.exr"
+    hdri.write_exr(hdri_path, sky(64).astype(np.float32))
+    rendered = []
+
+    class Counting(v.NumpyRenderer):
+        def __init__(self, cases, samples, baseline_samples):
+            super().__init__(cases)
+            self.samples, self.baseline_samples = samples, baseline_samples
+
+        def samples_for(self, kind):
+            return self.baseline_samples if kind == "principled" else self.samples
+
+        def __call__(self, manifest, jobs_path):
+            rendered.append(sorted(job["id"] for job in manifest["jobs"]))
+            return super().__call__(manifest, jobs_path)
+
+    def run(samples, baseline_samples):
+        return v.validate(analytic_cases, [str(hdri_path)], tmp_path / "out", resolution=12, noise_materials=0,
+                          renderer=Counting(analytic_cases, samples, baseline_samples), reuse_renders=True)
+
+    run(8, 8)
+    jobs_path = tmp_path / "out" / "jobs.json"
+    old = json.loads(jobs_path.read_text())
+    for job in old["jobs"]:
+        del job["samples"]  # as written before each job carried its count
+    jobs_path.write_text(json.dumps(old))
+    assert run(8, 8)["timings"]["renders"] == 0
+    run(8, 2)
+    assert rendered[-1] == ["sky/gold/principled/s0", "sky/plastic/principled/s0"]
+    run(16, 2)
+    assert rendered[-1] == ["sky/gold/bake/s0", "sky/plastic/bake/s0"]
+
+
 def test_fits_in_worker_processes_equal_those_in_one(synthetic_space):
     """merl_cases fits in a pool what it fits in this process (each fit depends on its material alone)."""
     names = list(synthetic_space.basis.training_names_[:3])

@@ -79,7 +79,7 @@ def validate(
     difference (``noise``). Returns the report (a dict, as written).
 
     ``reuse_renders``: keep the renders of an earlier run in ``out_dir`` whose job is unchanged (same
-    camera, HDRI file, renderer sample count, kind, seed and material, and the same Principled
+    camera, HDRI file, the job's sample count, kind, seed and material, and the same Principled
     parameters or a lookup texture whose weights equal the new bake's), and render only the others:
     for re-running the references and comparisons without Cycles; a damaged ``jobs.json`` there stops
     the run before anything is written (:func:`read_jobs`).
@@ -469,12 +469,19 @@ def _reusable(job: dict, manifest: dict, previous: dict | None, same_bake: dict)
     """Whether an earlier run's render of ``job`` (see :func:`validate`'s ``reuse_renders``) can stand."""
     if not previous or not Path(job["out"]).is_file():
         return False
-    if previous.get("camera") != manifest["camera"] or previous.get("samples") != manifest["samples"]:
+    if previous.get("camera") != manifest["camera"]:
         return False
     if (previous.get("hdris") or {}).get(job["hdri"]) != manifest["hdris"][job["hdri"]]:
         return False
     before = next((j for j in previous.get("jobs", []) if j.get("out") == job["out"]), None)
-    if before is None or any(before.get(k) != job.get(k)
-                             for k in ("kind", "seed", "material", "hdri", "params", "samples")):
+    if before is None or any(before.get(k) != job.get(k) for k in ("kind", "seed", "material", "hdri", "params")):
+        return False
+    if _job_samples(before, previous) != _job_samples(job, manifest):
         return False
     return job["kind"] != "bake" or bool(same_bake.get(job["material"]))
+
+
+def _job_samples(job: dict, manifest: dict):
+    """The samples per pixel a job renders at: its own, else the list's (all a list's jobs before jobs
+    carried their own count, as ``render_jobs`` of ``addon/validate_scene.py`` reads them)."""
+    return job.get("samples", manifest.get("samples"))
