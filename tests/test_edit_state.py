@@ -255,9 +255,14 @@ def test_a_preset_of_an_own_start_records_it_and_applies_in_its_space_only(space
     fresh = presets.state_of(space, presets.Preset(loaded.name, loaded.source, loaded.recipe, start=loaded.start))
     np.testing.assert_array_equal(fresh.start, own)  # without a result: the recipe solved from the same start
     assert set(fresh.targets) == set(loaded.recipe.targets) >= {"glossy"}
-    elsewhere = dict(loaded.start, space_fingerprint="another space")
+    elsewhere = dict(loaded.start, space_fingerprint="another space", space_label="another study's space")
     with pytest.raises(presets.PresetError, match="made in another space.*applies only there"):
         presets.state_of(space, presets.Preset("own", loaded.source, loaded.recipe, start=elsewhere))
+    rebuilt = dict(elsewhere, space_label=space.label)  # the same space's name, other numbers
+    with pytest.raises(presets.PresetError, match="another build of the space .*fingerprint differs"):
+        presets.state_of(space, presets.Preset("own", loaded.source, loaded.recipe, start=rebuilt))
+    with pytest.raises(presets.PresetError, match="library material 'm03' .* also carries a start"):
+        presets.state_of(space, presets.Preset("own", "m03", loaded.recipe, start=loaded.start))
     outside = dict(loaded.start, lab=(np.asarray(own) * [[40.0, 1.0, 1.0]]).tolist())
     with pytest.raises(presets.PresetError, match="outside the space's hull"):
         presets.state_of(space, presets.Preset("own", loaded.source, loaded.recipe, start=outside))

@@ -69,7 +69,7 @@ class Preset:
     start: dict | None = None  # an own start (lab, space_fingerprint, space_label) instead of a library source
 
     def to_json(self) -> str:
-        data = {"kind": KIND, "format_version": 2 if self.start else 1, **asdict(self)}
+        data = {"kind": KIND, "format_version": 1 if self.start is None else FORMAT_VERSION, **asdict(self)}
         if self.start is None:
             del data["start"]
         return json.dumps(data, indent=1, sort_keys=True)
@@ -209,15 +209,25 @@ def source_lab(space: ControlSpace, preset: Preset) -> np.ndarray:
     """Per-component Lab (K, 3) where the preset's edit starts in ``space``: its library source or own start.
 
     Raises ``KeyError`` for a source missing from the library, :class:`PresetError` for an own start made
-    in another space or lying outside this one's hull (edited or damaged).
+    in another space, named like a library material, or lying outside this one's hull (edited or damaged).
     """
     if preset.start is None:
         return space.basis.to_lab(space.library_coefficients[space.library_index(preset.source)])
     start, name = preset.start, f"preset {preset.name!r}"
     if start["space_fingerprint"] != space.fingerprint():
-        made_in = f" '{start['space_label']}'" if start.get("space_label") else ""
+        label = start.get("space_label", "")
+        if label and label == space.label:  # same name, other numbers: rebuilt, or built on another machine
+            raise PresetError(f"{name} starts from {preset.source!r}, a start of its own made in another build of "
+                              f"the space '{label}' (its fingerprint differs), and applies only there: save the "
+                              "preset again in this build, or from a library material")
+        made_in = f" '{label}'" if label else ""
         raise PresetError(f"{name} starts from {preset.source!r}, a start of its own made in another space{made_in}, "
                           f"and applies only there: load that space, or save the preset from a library material")
+    if preset.source in space.library_names:
+        # The add-on starts an edit whose source is a library material from that material: the two would
+        # disagree about where the sliders solve from.
+        raise PresetError(f"{name} names the library material {preset.source!r} as its source and also carries a "
+                          "start of its own; it was edited: delete 'start' to start from the library material")
     lab = np.asarray(start["lab"], dtype=np.float64)
     if lab.shape != (space.basis.n_components, 3):
         raise PresetError(f"{name}: its start has {len(lab)} components, this space {space.basis.n_components}")
