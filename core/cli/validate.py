@@ -53,8 +53,8 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=validate.DEFAULT_SAMPLES,
                    help=f"Cycles samples per pixel of the bake (default {validate.DEFAULT_SAMPLES})")
     p.add_argument("--baseline-samples", type=int, default=validate.DEFAULT_BASELINE_SAMPLES,
-                   help="Cycles samples per pixel of the Principled baseline, whose error is ~20 times its "
-                        f"noise (default {validate.DEFAULT_BASELINE_SAMPLES})")
+                   help="Cycles samples per pixel of the Principled baseline, whose error (2-13 CIEDE2000) is "
+                        f"well above its noise (~0.75 at 128) (default {validate.DEFAULT_BASELINE_SAMPLES})")
     p.add_argument("--threads", type=int, default=0, help="Cycles CPU threads (0: all)")
     p.add_argument("--noise-materials", type=int, default=2,
                    help="materials rendered with a second seed to measure Cycles' noise (default 2)")

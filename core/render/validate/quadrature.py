@@ -34,8 +34,9 @@ channels); the bake's sum uses that its weights depend on the view only (:class:
 weights and the view's Smith Lambda once per point, the lobes of all pairs in one broadcast, lobes of
 zero weight skipped, the sum over pairs one sparse product), and the MERL lookup computes the
 Rusinkiewicz angles from dot products (:class:`.render.MerlBRDF`). The images are those of one BRDF
-at a time to float32 rounding (``benchmarks/bench_reference.py`` prints old and new side by side). :func:`validate` computes the references in one process per core while Cycles renders
-in its subprocess, and logs progress lines with ETAs.
+at a time to float32 rounding (``benchmarks/bench_reference.py`` prints old and new side by side).
+:func:`validate` computes the references in one process per core while Cycles renders in its subprocess,
+and logs progress lines with ETAs.
 
 Units and frames: radiance is linear Rec.709 in the environment's units; directions are world (z-up)
 as in :mod:`.render`; BRDFs are ``f(wi, wo) -> (N, 3)`` in 1/sr in the local shading frame (+z normal).
@@ -105,7 +106,8 @@ class _Pyramid:
             height *= 2
 
     def radiance(self, rows: np.ndarray, cols: np.ndarray, height: int) -> np.ndarray:
-        """Radiance (N, 3) of pixels at ``height`` rows; beyond the environment's own, its pixel's (nearest)."""
+        """Radiance (N, 3 x environments) of pixels at ``height`` rows; beyond the environment's own, its
+        pixel's (nearest)."""
         if height in self.levels:
             return self.levels[height][rows, cols]
         f = height // self.env_height
