@@ -266,6 +266,14 @@ def write_solution(props, state: EditState, status: str = "") -> None:
         stored.add_path_point(props, coordinates(state.lab))
 
 
+def _check_edited_in(props, loaded) -> None:
+    """Raise :class:`session.SpaceError` when the loaded space is not the one the edit was made in."""
+    if props.space_fingerprint and props.space_fingerprint != loaded.fingerprint:
+        raise session.SpaceError(
+            f"{loaded.path.name} is not the control space this material was edited in (its contents "
+            "changed); press Reset to start again from the starting material in this space")
+
+
 def update(material, loaded, look: bool = True) -> bool:
     """Solve the material's pending slider targets (if any) and re-bake its look; True if it solved.
 
@@ -273,10 +281,7 @@ def update(material, loaded, look: bool = True) -> bool:
     """
     props = material.perceptual
     space = loaded.space
-    if props.space_fingerprint and props.space_fingerprint != loaded.fingerprint:
-        raise session.SpaceError(
-            f"{loaded.path.name} is not the control space this material was edited in (its contents "
-            "changed); press Reset to start again from the starting material in this space")
+    _check_edited_in(props, loaded)
     if not props.source:  # bound to a space, but no start chosen yet: nothing to edit from
         return False
     moved = pending_targets(props, space)
@@ -499,7 +504,12 @@ def apply_preset(material, loaded, preset) -> None:
 
 def preset_from_state(material, loaded, name: str, description: str = ""):
     """A :class:`core.edit.presets.Preset` of the material's edit: targets where the sliders left the start
-    (a library material, or the material's own or file start, which then applies in this space only)."""
+    (a library material, or the material's own or file start, which then applies in this space only).
+
+    Raises :class:`session.SpaceError` when the edit was made in another space: its Lab (and an own start,
+    no longer recorded for this space) would be saved as this space's coordinates.
+    """
+    _check_edited_in(material.perceptual, loaded)
     return core_presets.from_state(edit_state(material, loaded), name, description, loaded.fingerprint)
 
 

@@ -423,7 +423,7 @@ class APPEARANCE_OT_save_preset(MaterialOperator, Operator):
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
 
-    @material_operator(KeyError, OSError, ValueError, prefix="Could not save the preset: ")
+    @material_operator(KeyError, OSError, ValueError, session.SpaceError, prefix="Could not save the preset: ")
     def execute(self, context, material, loaded):
         if not self.name.strip():
             self.report({'ERROR'}, "A preset needs a name")

@@ -138,6 +138,21 @@ def _():
             "applied": applied, "edited": edited, "moved": state(red)}
 
 
+@step("preset_after_space_changed")
+def _():
+    props = red.perceptual
+    kept = props.space_fingerprint
+    props.space_fingerprint = "a space whose contents changed since"
+    try:
+        bpy.ops.appearance.save_preset(name="Stale", description="")
+        outcome = "FINISHED"
+    except RuntimeError as exc:  # an operator's ERROR report, in background mode
+        outcome = str(exc)
+    finally:
+        props.space_fingerprint = kept
+    return {"outcome": outcome, "written": (addon.operators.user_presets_dir() / "stale.json").exists()}
+
+
 @step("reset")
 def _():
     started = result["steps"]["start"]["state"]
@@ -249,6 +264,13 @@ def test_an_edit_of_an_own_start_saves_as_a_preset_that_brings_it_back(run):
     assert o["elsewhere"]["source"] == "m03" and o["loaded"] == ["FINISHED"]
     assert o["applied"]["source"] == o["source"] and o["applied"]["lab"] == pytest.approx(o["edited"]["lab"], abs=1e-3)
     assert o["moved"]["lab"] != o["applied"]["lab"] and "Traceback" not in o["moved"]["status"]
+
+
+def test_an_edit_made_in_a_space_since_changed_is_not_saved_as_a_preset_of_this_one(run):
+    """Its Lab, and its own start (recorded for the old space only), would be saved as this space's."""
+    p = steps(run, "preset_after_space_changed")
+    assert "Could not save the preset: " in p["outcome"] and "not the control space" in p["outcome"]
+    assert not p["written"]
 
 
 def test_reset_returns_to_the_material_and_revert_restores_the_tree_exactly(run):
