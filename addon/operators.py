@@ -85,12 +85,16 @@ def preset_info(path: Path) -> PresetInfo:
             if not isinstance(data, dict):
                 raise ValueError("not a JSON object")
             name, space, source = data.get("name"), data.get("space", "any"), data.get("source")
-            start = data.get("start")
-            start_space = start.get("space_fingerprint") if isinstance(start, dict) else ""
+            error = None if space in _SPACE_WORDS else f"unknown space kind {space!r}"
+            start, start_space = data.get("start"), ""
+            if start is not None:
+                # Named here, not as "another space" or a missing library material (what it would look like).
+                start_space = start.get("space_fingerprint") if isinstance(start, dict) else None
+                if not isinstance(start_space, str) or not start_space:
+                    start_space, error = "", error or "its 'start' is damaged (see presets/README.md)"
             info = PresetInfo(name if isinstance(name, str) and name else path.stem,
                               space if space in _SPACE_WORDS else "?", source if isinstance(source, str) else "",
-                              None if space in _SPACE_WORDS else f"unknown space kind {space!r}",
-                              start_space if isinstance(start_space, str) else "?")
+                              error, start_space)
     except (OSError, ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         return PresetInfo(path.stem, "?", "", f"not a readable preset ({type(exc).__name__})")
     _preset_info_cache[key] = info

@@ -108,6 +108,11 @@ def _():
     mine = json.loads((folder / "mine.json").read_text())
     (folder / "for-human.json").write_text(json.dumps({**mine, "name": "For Humans", "space": "human",
                                                         "result": None}))
+    own = {**mine, "format_version": 2, "source": "My Material (its Principled BSDF)", "result": None}
+    (folder / "own-elsewhere.json").write_text(json.dumps(
+        {**own, "name": "Own Elsewhere", "start": {"lab": mine["result"]["lab"], "space_fingerprint": "another"}}))
+    (folder / "own-damaged.json").write_text(json.dumps(
+        {**own, "name": "Own Damaged", "start": {"lab": mine["result"]["lab"], "space_fingerprint": None}}))
     return {"menu": menu(mat)}
 
 
@@ -389,10 +394,12 @@ def test_presets_menu_offers_only_presets_that_fit_the_space(guards):
     greyed = [kwargs["text"] for path, args, kwargs in calls_of(calls, "label") if path in disabled_rows]
     assert enabled == ["Mine (predicted)"]  # the user's preset, made in this (predicted) space
     assert "For Humans (human-rated): for a human-rated space" in greyed
+    assert "Own Elsewhere (predicted): made from an own start in another space" in greyed
+    assert "Own Damaged (predicted): its 'start' is damaged (see presets/README.md)" in greyed
     # The shipped presets start from materials of the built-in library, which this library lacks.
     # The shipped presets: 6 start from materials of the built-in library, which this library lacks;
     # 4 are for the human-rated space.
-    shipped = [t for t in greyed if not t.startswith("For Humans")]
+    shipped = [t for t in greyed if not t.startswith(("For Humans", "Own "))]
     assert sum("(predicted): needs " in t and "not in this library" in t for t in shipped) == 6, shipped
     assert sum("(human-rated): for a human-rated space" in t for t in shipped) == 4, shipped
 
