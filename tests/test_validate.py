@@ -512,7 +512,7 @@ def test_each_job_carries_its_kinds_samples_and_a_new_baseline_count_rerenders_t
 
 
 def test_reuse_compares_each_jobs_own_samples_and_reads_job_lists_from_before_per_job_counts(
-        analytic_cases, tmp_path):
+        analytic_cases, tmp_path, monkeypatch):
     """A job list written before jobs carried ``samples`` rendered every job at the list's count: renders
     at the count asked for now stand; a new bake count re-renders the bake only."""
     hdri_path = tmp_path / "sky.exr"
@@ -542,8 +542,14 @@ def test_reuse_compares_each_jobs_own_samples_and_reads_job_lists_from_before_pe
         del job["samples"]  # as written before each job carried its count
     jobs_path.write_text(json.dumps(old))
     assert run(8, 8)["timings"]["renders"] == 0
+    sheet_labels = []
+    draw = imagediff.contact_sheet
+    monkeypatch.setattr(imagediff, "contact_sheet", lambda images, labels, *a, **k: (
+        sheet_labels.append(labels), draw(images, labels, *a, **k))[1])
     run(8, 2)
     assert rendered[-1] == ["sky/gold/principled/s0", "sky/plastic/principled/s0"]
+    # The sheet says which column has fewer samples (it shows as grain).
+    assert sheet_labels[-1][0][1:3] == ["bake (numpy stand-in, 8 spp)", "Principled (numpy stand-in, 2 spp)"]
     run(16, 2)
     assert rendered[-1] == ["sky/gold/bake/s0", "sky/plastic/bake/s0"]
 

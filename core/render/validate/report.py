@@ -99,7 +99,7 @@ def make_report(cases, results, hdri_paths, camera, renderer, render_result, tim
 
 
 def write_contact_sheet(rows, path, hdri_name: str, max_rows: int = 12, vmax: float = 5.0,
-                        renderer: str = "Cycles") -> dict:
+                        renderer: str = "Cycles", samples: tuple[int, int] | None = None) -> dict:
     """A PNG of reference | bake | baseline | bake error | baseline error for up to ``max_rows`` materials.
 
     ``rows``: ``(name, reference Render, bake image, baseline image, bake dE map, baseline dE map,
@@ -108,19 +108,21 @@ def write_contact_sheet(rows, path, hdri_name: str, max_rows: int = 12, vmax: fl
     shown at the exposure its CIEDE2000 used (the reference's 99th percentile of luminance over the
     eroded mask -> 1); error maps use one scale, 0 to ``vmax`` CIEDE2000 (magma; black is also where
     both images clip to white). ``renderer`` names what rendered the bake and the baseline in the
-    labels. Returns ``{"path", "materials"}`` (the materials shown, top to bottom).
+    labels; ``samples``, (bake, baseline) samples per pixel, beside it when given (fewer samples show as
+    grain). Returns ``{"path", "materials"}`` (the materials shown, top to bottom).
     """
     order = sorted(range(len(rows)), key=lambda i: rows[i][6])
     if len(order) > max_rows:
         picks = sorted({int(round(k * (len(order) - 1) / (max_rows - 1))) for k in range(max_rows)})
         order = [order[k] for k in picks]
+    spp_bake, spp_base = ("", "") if samples is None else (f", {n} spp" for n in samples)
     images, labels = [], []
     for i in order:
         name, ref, bake_img, base_img, bake_de, base_de, bake_mean, base_mean = rows[i]
         k = imagediff.exposure_scale(ref.image, imagediff.erode(ref.mask, 1))
         images.append([ref.image * k, np.asarray(bake_img) * k, np.asarray(base_img) * k,
                        imagediff.error_map_image(bake_de, vmax=vmax), imagediff.error_map_image(base_de, vmax=vmax)])
-        labels.append([f"{name}: reference", f"bake ({renderer})", f"Principled ({renderer})",
+        labels.append([f"{name}: reference", f"bake ({renderer}{spp_bake})", f"Principled ({renderer}{spp_base})",
                        f"bake: mean dE {bake_mean:.2f}", f"Principled: mean dE {base_mean:.2f}"])
     title = (f"{hdri_name}: reference (numpy, tabulated BRDF) | bake | Principled baseline ({renderer})\n"
              f"CIEDE2000 maps 0-{vmax:g} (magma, grey off the eroded mask); rows sorted by the bake's mean dE")

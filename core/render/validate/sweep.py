@@ -97,6 +97,7 @@ def validate(
                    reference_workers=reference_workers,
                    baseline_samples=getattr(renderer, "baseline_samples", None))
     samples_for = getattr(renderer, "samples_for", None)
+    sheet_samples = None if samples_for is None else (samples_for("bake"), samples_for("principled"))
     out = Path(out_dir).resolve()  # the renderer runs in another process, from another folder
     hdri_paths = {}
     for h in hdris:
@@ -247,7 +248,8 @@ def validate(
             log(f"{h:>10} {case.name:<28} dE bake {bake_stats['mean']:5.2f}  Principled {base_stats['mean']:5.2f}"
                 f"  (quadrature {quad_stats['mean']:.2f}, H {heights[case.name]})")
         sheets[h] = write_contact_sheet(rows, out / f"contact_sheet_{_safe(h)}.png", h, max_rows=sheet_rows,
-                                        renderer=RENDERER_LABELS.get(getattr(renderer, "name", ""), "renderer"))
+                                        renderer=RENDERER_LABELS.get(getattr(renderer, "name", ""), "renderer"),
+                                        samples=sheet_samples)
     timings["compare_seconds"] = round(time.perf_counter() - start, 1)
     timings["total_seconds"] = round(time.perf_counter() - start_all, 1)
 
