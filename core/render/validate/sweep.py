@@ -79,7 +79,7 @@ def validate(
     difference (``noise``). Returns the report (a dict, as written).
 
     ``reuse_renders``: keep the renders of an earlier run in ``out_dir`` whose job is unchanged (same
-    camera, HDRI file, renderer sample count, kind, seed and material, and the same Principled
+    camera, HDRI file, the job's sample count, kind, seed and material, and the same Principled
     parameters or a lookup texture whose weights equal the new bake's), and render only the others:
     for re-running the references and comparisons without Cycles; a damaged ``jobs.json`` there stops
     the run before anything is written (:func:`read_jobs`).
@@ -97,6 +97,7 @@ def validate(
                    reference_workers=reference_workers,
                    baseline_samples=getattr(renderer, "baseline_samples", None))
     samples_for = getattr(renderer, "samples_for", None)
+    sheet_samples = None if samples_for is None else (samples_for("bake"), samples_for("principled"))
     out = Path(out_dir).resolve()  # the renderer runs in another process, from another folder
     hdri_paths = {}
     for h in hdris:
@@ -247,7 +248,8 @@ def validate(
             log(f"{h:>10} {case.name:<28} dE bake {bake_stats['mean']:5.2f}  Principled {base_stats['mean']:5.2f}"
                 f"  (quadrature {quad_stats['mean']:.2f}, H {heights[case.name]})")
         sheets[h] = write_contact_sheet(rows, out / f"contact_sheet_{_safe(h)}.png", h, max_rows=sheet_rows,
-                                        renderer=RENDERER_LABELS.get(getattr(renderer, "name", ""), "renderer"))
+                                        renderer=RENDERER_LABELS.get(getattr(renderer, "name", ""), "renderer"),
+                                        samples=sheet_samples)
     timings["compare_seconds"] = round(time.perf_counter() - start, 1)
     timings["total_seconds"] = round(time.perf_counter() - start_all, 1)
 
@@ -469,12 +471,19 @@ def _reusable(job: dict, manifest: dict, previous: dict | None, same_bake: dict)
     """Whether an earlier run's render of ``job`` (see :func:`validate`'s ``reuse_renders``) can stand."""
     if not previous or not Path(job["out"]).is_file():
         return False
-    if previous.get("camera") != manifest["camera"] or previous.get("samples") != manifest["samples"]:
+    if previous.get("camera") != manifest["camera"]:
         return False
     if (previous.get("hdris") or {}).get(job["hdri"]) != manifest["hdris"][job["hdri"]]:
         return False
     before = next((j for j in previous.get("jobs", []) if j.get("out") == job["out"]), None)
-    if before is None or any(before.get(k) != job.get(k)
-                             for k in ("kind", "seed", "material", "hdri", "params", "samples")):
+    if before is None or any(before.get(k) != job.get(k) for k in ("kind", "seed", "material", "hdri", "params")):
+        return False
+    if _job_samples(before, previous) != _job_samples(job, manifest):
         return False
     return job["kind"] != "bake" or bool(same_bake.get(job["material"]))
+
+
+def _job_samples(job: dict, manifest: dict):
+    """The samples per pixel a job renders at: its own, else the list's (all a list's jobs before jobs
+    carried their own count, as ``render_jobs`` of ``addon/validate_scene.py`` reads them)."""
+    return job.get("samples", manifest.get("samples"))
