@@ -426,36 +426,32 @@ def _evaluate(brdf, geo: _CellGeometry) -> np.ndarray:
     return np.asarray(brdf.evaluate(wi, wo), dtype=np.float64)
 
 
-def evaluate_at_cells(materials, cells, progress: Callable[[int, int, str], None] | None = None) -> np.ndarray:
+def evaluate_at_cells(materials, cells) -> np.ndarray:
     """Reflectance of ``materials`` at the MERL cells ``cells``: float32 array (n, len(cells), 3), RGB in 1/sr.
 
     ``materials`` is a sequence of :class:`LibraryMaterial` or of bare lobes (anything with
     ``evaluate(wi, wo)``); ``cells`` are flat MERL indices (e.g. :func:`core.space.pca.basis_cells`), evaluated
     at the directions of :func:`core.brdf.grid.merl_grid`. Values equal ``analytic.tabulate(brdf)`` at those cells
     after the float32 cast (the same separable formulas restricted to the cells; measured 0.1-0.2 s CPU
-    per material at the ~1.05M basis cells, ~11 s for the default library, against ~0.3 s per full
+    per material at the ~1.05M basis cells, ~9 s for the default library, against ~0.3 s per full
     table); unknown lobes fall back to their ``evaluate``. Cells with a direction at or below the
     horizon are 0.
-    ``progress(done, total, name)`` is called after each material.
     """
     cells = np.asarray(cells, dtype=np.int64).reshape(-1)
     if cells.size and (cells.min() < 0 or cells.max() >= N_CELLS):
         raise ValueError(f"cells must be flat MERL indices in [0, {N_CELLS}), got range [{cells.min()}, {cells.max()}]")
-    materials = list(materials)
-    # Work through the cells in chunks: the dozen temporaries of a lobe evaluation then stay in cache,
-    # which measured 1.5x faster than whole-array numpy at a million cells. Results are identical.
-    chunks = [_CellGeometry(cells[s : s + _CHUNK]) for s in range(0, len(cells), _CHUNK)]
-    out = np.empty((len(materials), len(cells), 3), dtype=np.float32)
-    for i, m in enumerate(materials):
-        brdf = m.brdf if isinstance(m, LibraryMaterial) else m
-        start = 0
-        for geo in chunks:
-            stop = start + len(geo.cells)
+    brdfs = [m.brdf if isinstance(m, LibraryMaterial) else m for m in materials]
+    out = np.empty((len(brdfs), len(cells), 3), dtype=np.float32)
+    # Every material over one chunk of cells at a time: the dozen temporaries of a lobe evaluation stay
+    # in cache (1.5x faster than whole-array numpy at a million cells), and what the chunk's geometry
+    # keeps for all the materials (tan^2, the coats' weights: ~45 MB for the default library's 30 coats)
+    # is freed before the next. Results are identical.
+    for start in range(0, len(cells), _CHUNK):
+        geo = _CellGeometry(cells[start : start + _CHUNK])
+        stop = start + len(geo.cells)
+        for i, brdf in enumerate(brdfs):
             values = _evaluate(brdf, geo)
             if values.shape != (len(geo.cells), 3):
                 raise ValueError(f"material {i} returned shape {values.shape}, expected {(len(geo.cells), 3)}")
             out[i, start:stop] = values if geo.all_valid else np.where(geo.valid[:, None], values, 0.0)
-            start = stop
-        if progress:
-            progress(i + 1, len(materials), getattr(m, "name", f"material {i}"))
     return out

@@ -63,7 +63,7 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--renderer", choices=("cycles", "numpy"), default="cycles",
                    help="'numpy': a noise-free stand-in for Cycles (checks the pipeline, not Blender)")
     p.add_argument("--reference-workers", type=int, default=0,
-                   help="processes for the numpy references, beside Cycles (0: one per CPU core)")
+                   help="processes for the fits and the numpy references, beside Cycles (0: one per CPU core)")
     p.add_argument("--reuse-renders", action="store_true",
                    help="keep an earlier run's renders in --out whose jobs are unchanged (re-run the comparisons)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
@@ -107,7 +107,7 @@ def cmd_validate(args) -> int:
             names = validate.select_materials(space.training_names_, args.materials)
         except ValueError as exc:
             raise CoreError(str(exc)) from None
-    cases = validate.merl_cases(space, names, log=log)
+    cases = validate.merl_cases(space, names, log=log, workers=args.reference_workers)
     renderer = (validate.CyclesRenderer(args.samples, args.threads, log=log, runner=blender_runner(),
                                         baseline_samples=args.baseline_samples)
                 if args.renderer == "cycles" else validate.NumpyRenderer(cases))
