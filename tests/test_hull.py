@@ -265,6 +265,46 @@ def test_diamond_and_square_marginals(method):
     assert ks_distance(Y[:, 0], lambda x: x) < KS_TOL and ks_distance(Y[:, 1], lambda x: x) < KS_TOL
 
 
+def _gibbs_masked(hull, n, rng, burn_in, thin, chains):
+    """The Gibbs sampler as first written: every facet divided, the parallel ones masked out (the reference)."""
+    A, b, d = hull.A_, hull.b_, hull.dim
+    V = hull.vertex_points_
+    weights = rng.dirichlet(np.ones(len(V)), size=chains)
+    mix = rng.uniform(0.0, 0.5, size=(chains, 1))
+    X = (1 - mix) * V.mean(axis=0) + mix * (weights @ V)
+    n_records = -(-n // chains)
+    out = np.empty((n_records, chains, d))
+    eye = np.eye(d)
+    for sweep in range(burn_in + n_records * thin):
+        slack = b - X @ A.T
+        for j in range(d):
+            rate = A[:, j]
+            clipped = np.maximum(slack, 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = clipped / rate
+            hi = np.where(rate > 1e-12, ratio, np.inf).min(axis=-1)
+            lo = np.where(rate < -1e-12, ratio, -np.inf).max(axis=-1)
+            t = rng.uniform(lo, hi)
+            X += t[:, None] * eye[j]
+            slack -= t[:, None] * rate
+        done = sweep + 1 - burn_in
+        if done > 0 and done % thin == 0:
+            out[done // thin - 1] = X
+    return out.reshape(-1, d)[:n]
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_gibbs_samples_equal_the_masked_reference_bit_for_bit(name):
+    # The sampler divides only the facets each axis can reach; its samples, and so the library and
+    # the normalisation built on them, must be exactly those of the masked form. The cube and the
+    # square have facets parallel to the axes (zero rates), the cloud and the simplex slanted ones.
+    hull = Hull(SHAPES[name])
+    for chains, thin in ((8, 10), (3, 1)):
+        ours = gibbs_sample(hull, 97, np.random.default_rng(5), burn_in=30, thin=thin, chains=chains)
+        reference = _gibbs_masked(hull, 97, np.random.default_rng(5), burn_in=30, thin=thin, chains=chains)
+        np.testing.assert_array_equal(ours, reference)
+
+
 def test_gibbs_start_and_arguments_are_checked():
     hull = Hull(CUBE)
     rng = np.random.default_rng(11)

@@ -232,6 +232,17 @@ def _chord(slack: np.ndarray, rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return lo, hi
 
 
+def _axis_facets(rate: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The facets that bound a chord along a fixed ``rate`` (F,): indices, their rates, how many bound it above.
+
+    Those approached (``rate > _PARALLEL``) come first and bound ``t`` above, those left behind
+    (``rate < -_PARALLEL``) bound it below; the others cannot stop the chord.
+    """
+    above, below = np.flatnonzero(rate > _PARALLEL), np.flatnonzero(rate < -_PARALLEL)
+    facets = np.concatenate([above, below])
+    return facets, rate[facets], len(above)
+
+
 def gibbs_sample(hull: Hull, n: int, rng: np.random.Generator, burn_in: int = 200, thin: int = 10,
                  start=None, method: str = "gibbs", chains: int = 8) -> np.ndarray:
     """Draw ``n`` points (n, d), approximately uniform inside ``hull``, by Gibbs sampling (Sec. 3.2).
@@ -273,17 +284,35 @@ def gibbs_sample(hull: Hull, n: int, rng: np.random.Generator, burn_in: int = 20
 
     n_records = -(-n // chains)
     out = np.empty((n_records, chains, d))
-    eye = np.eye(d)
+    if method == "gibbs":
+        # Along axis j the rate towards each facet is the fixed column A[:, j]: only the facets it
+        # approaches or leaves can bound the chord, so dividing just those gives _chord's quotients,
+        # and its min and max, bit for bit, without its masks. Each axis's facets are gathered
+        # contiguously (np.take) so the reductions run along memory.
+        columns = [np.ascontiguousarray(A[:, j]) for j in range(d)]
+        axes = [_axis_facets(column) for column in columns]
+        for sweep in range(burn_in + n_records * thin):
+            slack = b - X @ A.T  # recomputed every sweep so incremental updates cannot drift
+            for j, (facets, rate, n_above) in enumerate(axes):
+                ratio = np.take(slack, facets, axis=1)
+                np.maximum(ratio, 0.0, out=ratio)  # rounding drift must not make the point infeasible
+                ratio /= rate
+                hi = ratio[:, :n_above].min(axis=1, initial=np.inf)
+                lo = ratio[:, n_above:].max(axis=1, initial=-np.inf)
+                t = rng.uniform(lo, hi)
+                X[:, j] += t
+                if j + 1 < d:  # after the last axis the next sweep recomputes the slack anyway
+                    slack -= t[:, None] * columns[j]
+            done = sweep + 1 - burn_in
+            if done > 0 and done % thin == 0:
+                out[done // thin - 1] = X
+        return out.reshape(-1, d)[:n]
     for sweep in range(burn_in + n_records * thin):
         slack = b - X @ A.T  # recomputed every sweep so incremental updates cannot drift
         for j in range(d):
-            if method == "gibbs":
-                direction = eye[j]
-                rate = A[:, j]
-            else:
-                direction = rng.standard_normal((chains, d))
-                direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-                rate = direction @ A.T
+            direction = rng.standard_normal((chains, d))
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+            rate = direction @ A.T
             lo, hi = _chord(slack, rate)
             t = rng.uniform(lo, hi)
             X += t[:, None] * direction
