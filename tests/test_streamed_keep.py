@@ -54,3 +54,66 @@ def test_add_centred_refuses_a_block_of_another_shape(small_library):
         fit.add_centred(blocks[0][:, :-3], 0)
     with pytest.raises(ValueError, match="float32 of shape"):
         fit.add_centred(blocks[0].astype(np.float64), 0)
+
+
+def test_chunk_store_gives_back_what_was_appended_while_writing_behind():
+    # Entries are written on the store's thread while the caller goes on; each comes back as appended,
+    # in any order of reading, single arrays and tuples alike.
+    from core.space.basis import ChunkStore
+
+    rng = np.random.default_rng(3)
+    entries = [rng.random((7, 50 + i, 3), dtype=np.float32) if i % 2 else
+               (rng.random((40, 9 + i), dtype=np.float32), rng.random((5, 2), dtype=np.float32)) for i in range(9)]
+    store = ChunkStore()
+    try:
+        for entry in entries:
+            store.append(entry)
+        for i in (8, 0, 5, 3, 1, 2, 7, 6, 4):
+            back = store.read(i)
+            if isinstance(entries[i], tuple):
+                assert isinstance(back, tuple) and len(back) == 2
+                for a, b in zip(back, entries[i]):
+                    np.testing.assert_array_equal(a, b)
+            else:
+                np.testing.assert_array_equal(back, entries[i])
+    finally:
+        store.close()
+
+
+@pytest.mark.parametrize("failing", [0, "last"])
+def test_a_failed_write_behind_falls_back_to_evaluating_again(small_library, monkeypatch, failing):
+    # A write fails on the store's thread (a full disk): the error surfaces at the next append, or, for
+    # the last chunk, when pass 2 starts; the store is dropped and pass 2 evaluates again, with the
+    # same components.
+    from core.space import basis as basis_module
+    from core.space.pca import StreamedFit
+
+    cells, values = small_library
+    reference = _components(cells, values, lambda v, centred: (centred, v[:, ::8]), True)
+    n_chunks = len(StreamedFit(cells, len(values), chunk=3000).chunks)
+    target = n_chunks - 1 if failing == "last" else failing
+    written, write = [], basis_module.ChunkStore._write
+
+    def flaky(self, arrays, offset):
+        written.append(offset)
+        if len(written) - 1 == target:
+            raise OSError(28, "No space left on device")
+        write(self, arrays, offset)
+
+    monkeypatch.setattr(basis_module.ChunkStore, "_write", flaky)
+    evaluated = []
+
+    def evaluate(rows, part):
+        evaluated.append(rows.start)
+        return values[part, rows]
+
+    from core.space.basis import StreamedValues, fit_streamed
+
+    fit = StreamedFit(cells, len(values), chunk=3000)
+    with StreamedValues(evaluate, len(values)) as source:
+        space = fit_streamed(source, fit, (), {}, keep=lambda v, centred: (centred, v[:, ::8]))
+        first = len(evaluated)
+        for i, (centred, _) in source.again(fit.chunks):
+            fit.add_centred(centred, i)
+    assert len(evaluated) > first  # pass 2 evaluated again: nothing was read from the dropped store
+    np.testing.assert_array_equal(space.components_, reference)

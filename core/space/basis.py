@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,33 +50,64 @@ class ChunkStore:
     costs no re-evaluation), and count against no process's resident memory. The file has no name
     on disk and vanishes when closed or when the process dies. An entry is one array or a tuple of
     them; :meth:`read` gives it back as it was appended.
+
+    Each entry is written on a thread of its own while the caller goes on (file writes release the
+    GIL; copying a chunk into the file cache took a quarter of the main thread's time per chunk), at
+    most one entry behind :meth:`append`: an array appended must not be changed afterwards. A failed
+    write raises its ``OSError`` from the next :meth:`append`, :meth:`flush` or :meth:`read`.
     """
 
     def __init__(self, directory: str | Path | None = None):
         self._file = tempfile.TemporaryFile(dir=directory)
+        self._lock = threading.Lock()  # one seek-and-transfer at a time on the shared file position
+        self._size = 0
         self._entries: list[tuple[bool, list[tuple[int, tuple[int, ...]]]]] = []
+        self._writer = ThreadPoolExecutor(max_workers=1)
+        self._pending: Future | None = None
 
     def append(self, entry: np.ndarray | tuple[np.ndarray, ...]) -> None:
         single = not isinstance(entry, tuple)
+        arrays = [np.ascontiguousarray(array, dtype=np.float32) for array in ((entry,) if single else entry)]
         spans = []
-        for array in ((entry,) if single else entry):
-            array = np.ascontiguousarray(array, dtype=np.float32)
-            spans.append((self._file.seek(0, 2), array.shape))
-            self._file.write(memoryview(array).cast("B"))
+        for array in arrays:
+            spans.append((self._size, array.shape))
+            self._size += array.nbytes
+        self.flush()  # the previous entry: at most one waits in memory, and its error surfaces here
+        self._pending = self._writer.submit(self._write, arrays, spans[0][0])
         self._entries.append((single, spans))
 
+    def _write(self, arrays: list[np.ndarray], offset: int) -> None:
+        with self._lock:
+            self._file.seek(offset)
+            for array in arrays:
+                self._file.write(memoryview(array).cast("B"))
+            self._file.flush()
+
+    def flush(self) -> None:
+        """Wait until every appended entry is in the file; raises the ``OSError`` of a failed write."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
     def read(self, index: int) -> np.ndarray | tuple[np.ndarray, ...]:
+        self.flush()
         single, spans = self._entries[index]
         arrays = []
         for offset, shape in spans:
             out = np.empty(shape, dtype=np.float32)
-            self._file.seek(offset)
-            if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
-                raise OSError("the temporary file of the streamed build was truncated")
+            with self._lock:
+                self._file.seek(offset)
+                if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
+                    raise OSError("the temporary file of the streamed build was truncated")
             arrays.append(out)
         return arrays[0] if single else tuple(arrays)
 
     def close(self) -> None:
+        try:
+            self.flush()
+        except OSError:  # closing anyway: nothing will be read back
+            pass
+        self._writer.shutdown()
         self._file.close()
 
 
@@ -164,6 +196,11 @@ class StreamedValues:
                 self._drop_store()
 
     def again(self, chunks):
+        if self._store is not None:
+            try:
+                self._store.flush()  # the last chunk's write, still on the store's thread
+            except OSError:  # e.g. the disk filled up: evaluate again instead
+                self._drop_store()
         store, redo = self._store, self._redo
         if store is not None:
             yield from _prefetched(range(len(chunks)), store.read)

@@ -125,14 +125,16 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     report(0.0, "loading the neural MERL reconstructions")
     cells = basis_cells()
     source = NbrdfCells(upstream.nbrdf_dir, cells)
-    with one_blas_thread(), source:
+    with one_blas_thread(), source, ThreadPoolExecutor(max_workers=1) as beside:
+        # The scores need no basis: read from the surveys on a thread of their own during pass 1.
+        scoring = beside.submit(mos_from_surveys, upstream.surveys_dir)
         fit = StreamedFit(cells, len(source.names))
         basis = fit_streamed(source, fit, source.names,
                              {"source": "merl_nbrdf (neural reconstructions of MERL)",
                               "n_materials": len(source.names)}, report, share=(0.0, 0.6))
         log("computing mean opinion scores from the raw surveys")
         report(0.6, "computing mean opinion scores from the raw surveys")
-        mos = mos_from_surveys(upstream.surveys_dir).subset(attributes=ATTRIBUTES)
+        mos = scoring.result().subset(attributes=ATTRIBUTES)
         positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(upstream.serrano_dir))
         log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
         log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
@@ -159,7 +161,8 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     # of the whole library, and every library material is a start the editor keeps as it is.
     hull = Hull(coordinates(basis.to_lab(library)))
     report(0.96, "normalising the attributes over the hull")
-    functionals.set_range(*hull_range(functionals, hull, seed))
+    with one_blas_thread():  # small products: BLAS threads only contend (see build_default_space)
+        functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Serrano et al. 2016",
         "scores": "human",
@@ -192,7 +195,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     a given seed on a given machine.
     """
     from ..brdf.library import evaluate_at_cells, procedural_library
-    from ..perception.predictor import load_default, statistic_cells
+    from ..perception.predictor import load_default
 
     started = time.perf_counter()
     materials = procedural_library(seed)
@@ -212,18 +215,21 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
         x = coordinates(basis.to_lab(basis.training_coefficients_))
         hull = Hull(x)
         indices, weights = default_mixtures(hull, N_EXTENDED, seed)
+        predictor = load_default()
+        log(f"scores {predictor.label}")
         # Pass 2: the components and the projections of the mixtures, chunk by chunk, over every
-        # MIXTURE_STRIDE-th cell (the sums scaled to all cells).
+        # MIXTURE_STRIDE-th cell (the sums scaled to all cells). The predictor's scores of the
+        # library and the mixtures need only which materials mix how: computed beside it.
         sums = np.zeros((len(indices), 3, basis.n_components))
-        with ThreadPoolExecutor(max_workers=2) as pool:
+        with ThreadPoolExecutor(max_workers=2) as pool, ThreadPoolExecutor(max_workers=1) as beside:
+            scoring = beside.submit(_predicted_scores, predictor, materials, cells, indices, weights)
             for i, (centred, sparse_values) in source.again(fit.chunks):
                 fit.add_centred(centred, i)
                 rows = fit.chunks[i]
                 sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
                 sums += MIXTURE_STRIDE * mixture_sums(basis, sparse_values, sparse, indices, weights, pool=pool)
-    mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
-    predictor = load_default()
-    log(f"scores {predictor.label}")
+            scores = scoring.result()
+        mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
     # The functionals learn the predictor's linear score (the logit of the predicted score), not the
     # score: the logistic link is nearly flat at low and high scores, and functionals fitted on the
     # squashed scores inherited plateaus (|grad metallic| 0.011-0.055 over the whole fabric cluster,
@@ -235,15 +241,13 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # cluster's value and then rose steeply (metallic |grad| 0.18 at red-fabric, 1.5 mid-path): the
     # Fig. 1 demo's first step was 2.6 times the median. A convex combination of BRDFs is a BRDF, so
     # the predictor scores the gaps from their own BRDFs (benchmarks/bench_uniformity.py).
-    # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
-    read = np.intersect1d(cells, statistic_cells())
-    library_values = evaluate_at_cells(materials, read)
-    mixed_values = mixed_brdfs(library_values, indices, weights)
-    scores = predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
     log(f"fitting 14 RBF functionals on the predicted scores' logits of {len(names)} materials and "
         f"{len(indices)} mixtures")
-    functionals = AttributeFunctionals(random_state=0).fit(np.vstack([x, mixed_x]), scores, ATTRIBUTES)
-    functionals.set_range(*hull_range(functionals, hull, seed))
+    # A few hundred points: BLAS threads only add overhead to the fits' small least-squares problems,
+    # and on a busy machine they spun (the fit took 6.6 s instead of 1.2 s). The same numbers.
+    with one_blas_thread():
+        functionals = AttributeFunctionals(random_state=0).fit(np.vstack([x, mixed_x]), scores, ATTRIBUTES)
+        functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Built-in library",
         "scores": "predicted",
@@ -258,6 +262,22 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # No timings in the provenance: the artefact must be reproducible bit for bit.
     log(f"built in {time.perf_counter() - started:.1f} s")
     return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
+
+
+def _predicted_scores(predictor, materials, cells: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The predictor's linear scores (n + m, n_attr) of the library ``materials`` and of their mixtures.
+
+    ``indices``, ``weights`` (m, k) as :func:`default_mixtures` returns them; the mixtures are mixed
+    from the library's values (:func:`mixed_brdfs`) at the basis ``cells`` the predictor reads (a few
+    thousand: the same statistics as from all basis cells).
+    """
+    from ..brdf.library import evaluate_at_cells
+    from ..perception.predictor import statistic_cells
+
+    read = np.intersect1d(cells, statistic_cells())
+    library_values = evaluate_at_cells(materials, read)
+    mixed_values = mixed_brdfs(library_values, indices, weights)
+    return predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
 
 
 def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray]:
