@@ -180,12 +180,17 @@ class PCSpace:
             x = np.abs(brdf, out=brdf)
         else:
             x = np.abs(brdf).astype(np.float32, copy=False)
-        x *= self.cos_weight_[rows, None]
-        x += np.float32(self.eps)
-        x /= (self.median_[rows] + np.float32(self.eps))[:, None]
-        np.log(x, out=x)
-        x -= self.mean_[rows, None]
-        return np.swapaxes(np.matmul(self.components_[rows].T, x), -1, -2).astype(np.float64)
+        # The per-cell factors are repeated for the three channels and applied to the values taken as
+        # rows of 3 m (a copy only if x is not contiguous): the same float32 operations, in loops along
+        # the whole row instead of along each cell's three channels, which took 3-4 times as long.
+        shape = x.shape
+        flat = x.reshape(*shape[:-2], 3 * shape[-2])
+        flat *= np.repeat(self.cos_weight_[rows], 3)
+        flat += np.float32(self.eps)
+        flat /= np.repeat(self.median_[rows] + np.float32(self.eps), 3)
+        np.log(flat, out=flat)
+        flat -= np.repeat(self.mean_[rows], 3)
+        return np.swapaxes(np.matmul(self.components_[rows].T, flat.reshape(shape)), -1, -2).astype(np.float64)
 
     def finish_projection(self, sums: np.ndarray) -> np.ndarray:
         """Coefficients (..., K, 3) from the summed :meth:`project_partial` output (..., 3, K)."""
@@ -480,6 +485,7 @@ class StreamedFit:
         self.row_sums = np.zeros(3 * self.n)
         self._added = 0
         self._eigvec = None
+        self._block: np.ndarray | None = None  # pass 1's float64 copy of a chunk, reused
 
     def _centred(self, values: np.ndarray, rows: slice, first: bool = False) -> np.ndarray:
         """Mapped, centred observations (m, 3n) float32 of ``values`` (n, m, 3) at the cells ``rows``.
@@ -518,7 +524,12 @@ class StreamedFit:
         if index != self._added:
             raise ValueError(f"chunks must be added in order: expected chunk {self._added}, got {index}")
         centred = self._centred(values, self.chunks[index], first=True)
-        block = centred.astype(np.float64)
+        # The float64 copy goes to one buffer kept for every chunk: a fresh 20 MB array each time
+        # cost three times the copy itself in page faults.
+        if self._block is None:
+            self._block = np.empty((self.chunks[0].stop - self.chunks[0].start, 3 * self.n))
+        block = self._block[: len(centred)]
+        np.copyto(block, centred)
         # float64 products: each entry sums a million of them, and the eigenvalues span five orders
         # of magnitude. (numpy hands block.T @ block to BLAS as a symmetric product.)
         self.gram += block.T @ block
@@ -536,6 +547,7 @@ class StreamedFit:
         """After pass 1: the fitted :class:`PCSpace`, components still zero (fill them with :meth:`add_components`)."""
         if self._added != len(self.chunks):
             raise ValueError(f"pass 1 saw {self._added} of {len(self.chunks)} chunks")
+        self._block = None
         space, k = self.space, self.space.n_components
         eigval, eigvec = np.linalg.eigh(self.gram)
         order = np.argsort(eigval)[::-1][:k]
