@@ -117,3 +117,18 @@ def test_a_failed_write_behind_falls_back_to_evaluating_again(small_library, mon
             fit.add_centred(centred, i)
     assert len(evaluated) > first  # pass 2 evaluated again: nothing was read from the dropped store
     np.testing.assert_array_equal(space.components_, reference)
+
+
+def test_centred_blocks_are_the_same_from_contiguous_and_strided_values(small_library):
+    # Contiguous float32 values take the fast transposing copy, any other layout numpy's strided one;
+    # both must give the same block bit for bit, negative values (the networks' small undershoots) too.
+    from core.space.pca import StreamedFit
+
+    cells, values = small_library
+    values = values * np.where(np.arange(values.size).reshape(values.shape) % 7 == 0, -1, 1).astype(np.float32)
+    fit = StreamedFit(cells, len(values), chunk=3000)
+    for i, rows in enumerate(fit.chunks):
+        fast = fit.add(np.ascontiguousarray(values[:, rows]), i)
+        assert not values[:, rows].flags.c_contiguous
+        np.testing.assert_array_equal(fast, fit.centred(values[:, rows], i))
+        np.testing.assert_array_equal(fast, fit.centred(values[:, rows].astype(np.float64), i))

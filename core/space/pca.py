@@ -501,7 +501,13 @@ class StreamedFit:
         if not np.all(np.isfinite(values)):
             raise ValueError("brdfs contains NaN or infinity")
         x = np.empty((m, self.n, 3), dtype=np.float32)
-        np.abs(values.transpose(1, 0, 2), out=x, casting="same_kind")
+        if values.dtype == np.float32 and values.flags.c_contiguous and m:
+            # Each cell's three channels moved as one 12-byte item, so the transposing copy runs along
+            # the materials rather than along rows of 3 (twice as fast); abs, in place after it, is the same.
+            x.reshape(m, 3 * self.n).view("V12")[...] = values.reshape(self.n, 3 * m).view("V12").T
+            np.abs(x, out=x)
+        else:
+            np.abs(values.transpose(1, 0, 2), out=x, casting="same_kind")
         x = x.reshape(m, 3 * self.n)
         x *= self.cos_weight[rows, None]
         if first:
