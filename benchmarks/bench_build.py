@@ -7,7 +7,7 @@ fresh subprocess, so its peak resident memory (``resource.getrusage(...).ru_maxr
 reads of itself as it exits) is that step's alone. ``--old REF`` also runs the same steps with the core
 of git revision REF (exported with ``git archive`` into a temporary folder) and then compares the two
 artefacts of each step: coordinates of the library, basis arrays, functionals, library names, hull, and
-the agreement figures (``python -m core agreement``). CPU time is user + system of the step's process and
+the agreement figures (``python -m core agreement``), and counts the arrays of the two files equal bit for bit. CPU time is user + system of the step's process and
 its threads; it is less sensitive than wall time to other processes sharing the machine.
 """
 
@@ -103,6 +103,20 @@ def compare(old_path: Path, new_path: Path) -> dict:
     return out
 
 
+def bitwise(old_path: Path, new_path: Path) -> tuple[int, int, list[str]]:
+    """How many arrays two ``.npz`` files share, how many of those are equal bit for bit, and the others' names.
+
+    The header (``__header__``: kind, version, JSON metadata) counts as one array; ``build-basis``
+    records its seconds there, so its header differs whenever the timing does.
+    """
+    with np.load(old_path, allow_pickle=False) as old, np.load(new_path, allow_pickle=False) as new:
+        names = sorted(set(old.files) | set(new.files))
+        differ = [name for name in names if name not in old.files or name not in new.files
+                  or old[name].dtype != new[name].dtype or old[name].shape != new[name].shape
+                  or old[name].tobytes() != new[name].tobytes()]
+    return len(names), len(names) - len(differ), differ
+
+
 def _fmt(value) -> str:
     if isinstance(value, (bool, np.bool_, tuple)):
         return str(value)
@@ -141,6 +155,9 @@ def main() -> int:
                 print(f"{step}: largest differences, old against new")
                 for name, value in compare(folder / f"{step}-old.npz", folder / f"{step}-new.npz").items():
                     print(f"    {name:<44} {_fmt(value)}")
+                total, equal, differ = bitwise(folder / f"{step}-old.npz", folder / f"{step}-new.npz")
+                print(f"    {'arrays equal bit for bit':<44} {equal} of {total}"
+                      + (f" (differ: {', '.join(differ)})" if differ else ""))
     return 0
 
 
