@@ -6,9 +6,10 @@ Each step (``build-basis``, ``build-space``, ``build-default``) runs ``python -m
 fresh subprocess, so its peak resident memory (``resource.getrusage(...).ru_maxrss``, which the child
 reads of itself as it exits) is that step's alone. ``--old REF`` also runs the same steps with the core
 of git revision REF (exported with ``git archive`` into a temporary folder) and then compares the two
-artefacts of each step: coordinates of the library, basis arrays, functionals, library names, hull, and
-the agreement figures (``python -m core agreement``), and counts the arrays of the two files equal bit for bit. CPU time is user + system of the step's process and
-its threads; it is less sensitive than wall time to other processes sharing the machine.
+artefacts of each step: coordinates of the library, basis arrays, functionals, library names, hull, the
+agreement figures (``python -m core agreement``), and how many arrays of the two files are equal bit for
+bit. CPU time is user + system of the step's process and its threads; it is less sensitive than wall time
+to other processes sharing the machine.
 """
 
 from __future__ import annotations
