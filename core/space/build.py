@@ -139,7 +139,9 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
         log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
         report(0.62, "fitting 14 RBF functionals")
-        functionals = AttributeFunctionals(random_state=0).fit(positions, mos.scores, ATTRIBUTES)
+        # Needed only for the normalisation at the end: fitted on the thread beside pass 2, whose main
+        # thread leaves a core idle while it computes each chunk's components.
+        fitting = beside.submit(AttributeFunctionals(random_state=0).fit, positions, mos.scores, ATTRIBUTES)
         merl_x = coordinates(basis.to_lab(basis.training_coefficients_))
         merl_hull = Hull(merl_x)
         log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
@@ -152,6 +154,7 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
                 fit.add_components(values, i)
                 sums += mixture_sums(basis, values, fit.chunks[i], indices, weights, pool=pool)
                 report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
+        functionals = fitting.result()
     extended = basis.finish_projection(sums)
     library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
     library = np.concatenate([basis.training_coefficients_, extended])
