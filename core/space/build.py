@@ -198,7 +198,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     a given seed on a given machine.
     """
     from ..brdf.library import evaluate_at_cells, procedural_library
-    from ..perception.predictor import load_default
+    from ..perception.predictor import load_default, statistic_cells
 
     started = time.perf_counter()
     materials = procedural_library(seed)
@@ -218,21 +218,18 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
         x = coordinates(basis.to_lab(basis.training_coefficients_))
         hull = Hull(x)
         indices, weights = default_mixtures(hull, N_EXTENDED, seed)
-        predictor = load_default()
-        log(f"scores {predictor.label}")
         # Pass 2: the components and the projections of the mixtures, chunk by chunk, over every
-        # MIXTURE_STRIDE-th cell (the sums scaled to all cells). The predictor's scores of the
-        # library and the mixtures need only which materials mix how: computed beside it.
+        # MIXTURE_STRIDE-th cell (the sums scaled to all cells).
         sums = np.zeros((len(indices), 3, basis.n_components))
-        with ThreadPoolExecutor(max_workers=2) as pool, ThreadPoolExecutor(max_workers=1) as beside:
-            scoring = beside.submit(_predicted_scores, predictor, materials, cells, indices, weights)
+        with ThreadPoolExecutor(max_workers=2) as pool:
             for i, (centred, sparse_values) in source.again(fit.chunks):
                 fit.add_centred(centred, i)
                 rows = fit.chunks[i]
                 sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
                 sums += MIXTURE_STRIDE * mixture_sums(basis, sparse_values, sparse, indices, weights, pool=pool)
-            scores = scoring.result()
-        mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
+    mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
+    predictor = load_default()
+    log(f"scores {predictor.label}")
     # The functionals learn the predictor's linear score (the logit of the predicted score), not the
     # score: the logistic link is nearly flat at low and high scores, and functionals fitted on the
     # squashed scores inherited plateaus (|grad metallic| 0.011-0.055 over the whole fabric cluster,
@@ -244,6 +241,11 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # cluster's value and then rose steeply (metallic |grad| 0.18 at red-fabric, 1.5 mid-path): the
     # Fig. 1 demo's first step was 2.6 times the median. A convex combination of BRDFs is a BRDF, so
     # the predictor scores the gaps from their own BRDFs (benchmarks/bench_uniformity.py).
+    # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
+    read = np.intersect1d(cells, statistic_cells())
+    library_values = evaluate_at_cells(materials, read)
+    mixed_values = mixed_brdfs(library_values, indices, weights)
+    scores = predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
     log(f"fitting 14 RBF functionals on the predicted scores' logits of {len(names)} materials and "
         f"{len(indices)} mixtures")
     # A few hundred points: BLAS threads only add overhead to the fits' small least-squares problems,
@@ -265,22 +267,6 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # No timings in the provenance: the artefact must be reproducible bit for bit.
     log(f"built in {time.perf_counter() - started:.1f} s")
     return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
-
-
-def _predicted_scores(predictor, materials, cells: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """The predictor's linear scores (n + m, n_attr) of the library ``materials`` and of their mixtures.
-
-    ``indices``, ``weights`` (m, k) as :func:`default_mixtures` returns them; the mixtures are mixed
-    from the library's values (:func:`mixed_brdfs`) at the basis ``cells`` the predictor reads (a few
-    thousand: the same statistics as from all basis cells).
-    """
-    from ..brdf.library import evaluate_at_cells
-    from ..perception.predictor import statistic_cells
-
-    read = np.intersect1d(cells, statistic_cells())
-    library_values = evaluate_at_cells(materials, read)
-    mixed_values = mixed_brdfs(library_values, indices, weights)
-    return predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
 
 
 def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray]:
