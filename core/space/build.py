@@ -125,19 +125,23 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     report(0.0, "loading the neural MERL reconstructions")
     cells = basis_cells()
     source = NbrdfCells(upstream.nbrdf_dir, cells)
-    with one_blas_thread(), source:
+    with one_blas_thread(), source, ThreadPoolExecutor(max_workers=1) as beside:
+        # The scores need no basis: read from the surveys on a thread of their own during pass 1.
+        scoring = beside.submit(mos_from_surveys, upstream.surveys_dir)
         fit = StreamedFit(cells, len(source.names))
         basis = fit_streamed(source, fit, source.names,
                              {"source": "merl_nbrdf (neural reconstructions of MERL)",
                               "n_materials": len(source.names)}, report, share=(0.0, 0.6))
         log("computing mean opinion scores from the raw surveys")
         report(0.6, "computing mean opinion scores from the raw surveys")
-        mos = mos_from_surveys(upstream.surveys_dir).subset(attributes=ATTRIBUTES)
+        mos = scoring.result().subset(attributes=ATTRIBUTES)
         positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(upstream.serrano_dir))
         log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
         log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
         report(0.62, "fitting 14 RBF functionals")
-        functionals = AttributeFunctionals(random_state=0).fit(positions, mos.scores, ATTRIBUTES)
+        # Needed only for the normalisation at the end: fitted on the thread beside pass 2, whose main
+        # thread leaves a core idle while it computes each chunk's components.
+        fitting = beside.submit(AttributeFunctionals(random_state=0).fit, positions, mos.scores, ATTRIBUTES)
         merl_x = coordinates(basis.to_lab(basis.training_coefficients_))
         merl_hull = Hull(merl_x)
         log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
@@ -150,6 +154,7 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
                 fit.add_components(values, i)
                 sums += mixture_sums(basis, values, fit.chunks[i], indices, weights, pool=pool)
                 report(0.72 + 0.23 * (i + 1) / len(fit.chunks), "projecting the extended library")
+        functionals = fitting.result()
     extended = basis.finish_projection(sums)
     library_names = tuple(source.names) + tuple(f"extended-{i + 1:03d}" for i in range(N_EXTENDED))
     library = np.concatenate([basis.training_coefficients_, extended])
@@ -159,7 +164,8 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     # of the whole library, and every library material is a start the editor keeps as it is.
     hull = Hull(coordinates(basis.to_lab(library)))
     report(0.96, "normalising the attributes over the hull")
-    functionals.set_range(*hull_range(functionals, hull, seed))
+    with one_blas_thread():  # small products: BLAS threads only contend (see build_default_space)
+        functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Serrano et al. 2016",
         "scores": "human",
@@ -242,8 +248,11 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     scores = predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
     log(f"fitting 14 RBF functionals on the predicted scores' logits of {len(names)} materials and "
         f"{len(indices)} mixtures")
-    functionals = AttributeFunctionals(random_state=0).fit(np.vstack([x, mixed_x]), scores, ATTRIBUTES)
-    functionals.set_range(*hull_range(functionals, hull, seed))
+    # A few hundred points: BLAS threads only add overhead to the fits' small least-squares problems,
+    # and on a busy machine they spun (the fit took 6.6 s instead of 1.2 s). The same numbers.
+    with one_blas_thread():
+        functionals = AttributeFunctionals(random_state=0).fit(np.vstack([x, mixed_x]), scores, ATTRIBUTES)
+        functionals.set_range(*hull_range(functionals, hull, seed))
     provenance = {
         "name": "Built-in library",
         "scores": "predicted",
