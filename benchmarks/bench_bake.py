@@ -1,7 +1,7 @@
 """Benchmark: from new PC coefficients to updated lookup-texture pixels, and how good the bake is.
 
     python benchmarks/bench_bake.py [--repeat 30] [--stride 61] [--quality N]
-    MATERIAL_APPEARANCE_DATA=../shared/upstream python benchmarks/bench_bake.py   # the real basis (~1 min)
+    MATERIAL_APPEARANCE_DATA=../shared/upstream python benchmarks/bench_bake.py   # the real basis (~15 s)
 
 Without upstream data the PC space is a small synthetic one, fitted on analytic materials at all of the
 basis cells (so reconstruction costs what it costs on the real basis). Prints, as medians over

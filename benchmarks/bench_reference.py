@@ -1,7 +1,7 @@
 """Benchmark: the numpy reference of ``python -m core validate``, the old path beside the new one.
 
     python benchmarks/bench_reference.py --basis BASIS.npz [--materials 6] [--hdri studio courtyard]
-    MATERIAL_APPEARANCE_DATA=../shared/upstream python benchmarks/bench_reference.py   # builds the basis (~3 min, 5 GB)
+    MATERIAL_APPEARANCE_DATA=../shared/upstream python benchmarks/bench_reference.py   # builds the basis (~15 s, 0.5 GB)
 
 For each material, under the HDRIs, at the validation's resolution (64 x 64) and the material's quadrature level
 (:func:`core.render.validate.reference_height`), renders what validate renders per (material, HDRI) -- the

@@ -70,7 +70,7 @@ def upstream_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def merl_basis(upstream_dir: Path):
-    """The 5-component basis built from the 100 neural MERL reconstructions, once per session (~1 min)."""
+    """The 5-component basis built from the 100 neural MERL reconstructions, once per session (~15 s)."""
     from core.space.basis import build_from_nbrdf
 
     return build_from_nbrdf(Upstream(upstream_dir).nbrdf_dir)
@@ -122,7 +122,7 @@ def synthetic_space():
 
 @pytest.fixture(scope="session")
 def default_space():
-    """The embedded default control space, built once per session from committed code (~1 min)."""
+    """The embedded default control space, built once per session from committed code (~25 s)."""
     from core.space.build import build_default_space
 
     return build_default_space(log=lambda message: None)

@@ -504,7 +504,8 @@ def test_each_job_carries_its_kinds_samples_and_a_new_baseline_count_rerenders_t
 
     report = run(2)
     assert report["settings"]["samples"] == 8 and report["settings"]["baseline_samples"] == 2
-    assert {n for _, n in rendered[0] if "/bake/" in _} == {8} and {n for _, n in rendered[0] if "/principled/" in _} == {2}
+    counts = {kind: {n for job, n in rendered[0] if f"/{kind}/" in job} for kind in ("bake", "principled")}
+    assert counts == {"bake": {8}, "principled": {2}}
     run(4)
     assert rendered[-1] == [("sky/gold/principled/s0", 4), ("sky/plastic/principled/s0", 4)]
     with pytest.raises(UsageError, match="--baseline-samples"):

@@ -59,7 +59,7 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise-materials", type=int, default=2,
                    help="materials rendered with a second seed to measure Cycles' noise (default 2)")
     p.add_argument("--basis", type=Path, help="a saved 5-component basis (.npz from build-basis) instead of "
-                   "building it from the upstream data (~1 min, 5 GB)")
+                   "building it from the upstream data (~15 s, 0.5 GB)")
     p.add_argument("--renderer", choices=("cycles", "numpy"), default="cycles",
                    help="'numpy': a noise-free stand-in for Cycles (checks the pipeline, not Blender)")
     p.add_argument("--reference-workers", type=int, default=0,
@@ -79,7 +79,7 @@ def cmd_validate(args) -> int:
         print(message, file=sys.stderr, flush=True)
 
     start = time.perf_counter()
-    # Everything that can be checked is checked before the basis build (~1 min) and the renders.
+    # Everything that can be checked is checked before the basis build (~15 s) and the renders.
     validate.check_settings(resolution=args.resolution, noise_materials=args.noise_materials,
                             samples=args.samples, threads=args.threads, reference_workers=args.reference_workers,
                             baseline_samples=args.baseline_samples)
@@ -101,7 +101,7 @@ def cmd_validate(args) -> int:
         from ..space.basis import build_from_nbrdf
 
         root = store.resolve_data_dir((NBRDF,), allow_download=args.download)
-        log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~1 min)")
+        log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~15 s)")
         space = build_from_nbrdf(Upstream(root).nbrdf_dir)
         try:
             names = validate.select_materials(space.training_names_, args.materials)

@@ -140,8 +140,8 @@ class CyclesRenderer:
     subprocess. :meth:`start` writes the job list (see :func:`validate`) to ``jobs_path`` and runs
     ``runner JOBS.json`` in the background (it writes one 32-bit float EXR per job); calling the renderer
     waits for the result. ``baseline_samples``: samples per pixel of the Principled baseline's jobs
-    (default: ``samples``); every job carries its own count (:meth:`samples_for`). Blender's user folders are redirected to a temporary folder, so no user
-    preference or add-on changes what is rendered.
+    (default: ``samples``); every job carries its own count (:meth:`samples_for`). Blender's user folders
+    are redirected to a temporary folder, so no user preference or add-on changes what is rendered.
     """
 
     name = "cycles"
