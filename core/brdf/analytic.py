@@ -320,10 +320,18 @@ def tan2_theta(cos_theta) -> np.ndarray:
     return (1.0 - mu) * (1.0 + mu) / (mu * mu)
 
 
-def ggx_lambda_of_tan2(tan2: np.ndarray, alpha: float) -> np.ndarray:
-    """GGX Smith Lambda (dimensionless) from :func:`tan2_theta`, for callers that reuse tan^2 over many lobes."""
-    x = alpha * alpha * tan2
-    return 0.5 * x / (1.0 + np.sqrt(1.0 + x))  # = (sqrt(1 + x) - 1) / 2 without cancellation
+def ggx_lambda_of_tan2(tan2, alpha2) -> np.ndarray:
+    """GGX Smith Lambda (dimensionless) from :func:`tan2_theta` and alpha^2 (a scalar, or an array that
+    broadcasts against ``tan2``, e.g. one per lobe), for callers that reuse tan^2 over many lobes."""
+    x = np.multiply(alpha2, tan2, out=np.empty(np.broadcast_shapes(np.shape(alpha2), np.shape(tan2))))
+    # 0.5 x / (1 + sqrt(1 + x)) = (sqrt(1 + x) - 1) / 2 without cancellation; in place, in that order of
+    # operations, because the (pairs x lobes) arrays of the validation's references are large.
+    root = np.add(x, 1.0, out=np.empty_like(x))  # out=: a 0-d array stays an array, for the in-place steps
+    np.sqrt(root, out=root)
+    root += 1.0
+    x *= 0.5
+    x /= root
+    return x
 
 
 def smith_lambda(cos_theta, alpha, distribution: str = "ggx"):
@@ -333,7 +341,7 @@ def smith_lambda(cos_theta, alpha, distribution: str = "ggx"):
     c = np.asarray(cos_theta, dtype=np.float64)
     tan2 = tan2_theta(c)
     if distribution == "ggx":
-        lam = ggx_lambda_of_tan2(tan2, alpha)
+        lam = ggx_lambda_of_tan2(tan2, alpha * alpha)
     else:
         a = 1.0 / (alpha * np.sqrt(np.maximum(tan2, 1e-300)))
         lam = np.maximum(0.5 * (np.exp(-a * a) / (a * np.sqrt(np.pi)) - erfc(a)), 0.0)

@@ -384,7 +384,7 @@ class _CellGeometry:
         if self._tan2 is None:
             self._tan2 = (A.tan2_theta(self.ci), A.tan2_theta(self.co))
         # Below the horizon smith_lambda is inf (G2 = 0); those cells are 0 here whatever G2 is.
-        lam_i, lam_o = (A.ggx_lambda_of_tan2(t, alpha) for t in self._tan2)
+        lam_i, lam_o = (A.ggx_lambda_of_tan2(t, alpha * alpha) for t in self._tan2)
         return self.cosine_factor(lambda ci, co: 1.0 / (1.0 + lam_i + lam_o))
 
     def coat_weight(self, coated: A.Coated) -> np.ndarray:

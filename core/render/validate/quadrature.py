@@ -51,7 +51,7 @@ from scipy.sparse import csc_matrix
 
 from .. import hdri
 from .. import reference as render_mod
-from ...brdf.analytic import _EPS_COS
+from ...brdf.analytic import _EPS_COS, ggx_lambda_of_tan2, tan2_theta
 from ...bake.lobes import _TINY, Bake
 
 #: Coarsest level of the adaptive quadrature: rows of the box-filtered environment everywhere.
@@ -191,23 +191,11 @@ class _BakeKernel:
         self.glossy = self.lobes[self.lobes > 0]
         self.a2 = np.asarray(bake.roughness, dtype=np.float64)[self.glossy - 1] ** 4  # alpha^2, alpha = r^2
 
-    @staticmethod
-    def _tan2(c: np.ndarray) -> np.ndarray:
-        mu = np.clip(c, _EPS_COS, 1.0)
-        return (1.0 - mu) * (1.0 + mu) / (mu * mu)
-
     def _lambda(self, c: np.ndarray) -> np.ndarray:
         """GGX Smith Lambda (len(c), n) of each lobe, as :func:`.analytic.smith_lambda`; inf at or below the horizon."""
-        x = self.a2 * self._tan2(c)[:, None]
-        # 0.5 x / (1 + sqrt(1 + x)) in place, in the same order of operations: these (pairs x lobes)
-        # arrays are a large part of a reference's cost.
-        root = x + 1.0
-        np.sqrt(root, out=root)
-        root += 1.0
-        x *= 0.5
-        x /= root
-        x[c <= 0.0] = np.inf
-        return x
+        lam = ggx_lambda_of_tan2(tan2_theta(c)[:, None], self.a2)
+        lam[c <= 0.0] = np.inf
+        return lam
 
     def start(self, wo_local: np.ndarray, n_envs: int = 1) -> None:
         self.wo = wo_local
