@@ -11,6 +11,7 @@ from .. import hdri
 from .. import reference as render_mod
 from ...bake.lobes import Bake, BakeBasis, bake_error, fit, fit_principled
 from ...space.basis import one_blas_thread
+from .forked import forked_map
 
 
 # --------------------------------------------------------------------------------------------------
@@ -71,23 +72,13 @@ def merl_cases(space, names=None, log=None, workers: int = 0) -> list[MaterialCa
     (:meth:`.bake.BakeBasis.for_space`). The reference is the table itself, nearest cell.
 
     The fits (mostly the baseline's least squares, ~1-2 s a material) run in ``workers`` processes
-    (0: one per CPU core; the ``fork`` start method, else in this process); each fit depends on its
-    material alone, so the cases are the same whichever process fitted them.
+    (:func:`.forked.forked_map`; 0: one per CPU core); each fit depends on its material alone, so the
+    cases are the same whichever process fitted them.
     """
-    import multiprocessing
-    import os
-
     names = list(space.training_names_) if names is None else list(names)
-    _FIT_STATE.update(space=space, basis=BakeBasis.for_space(space), names=names)
-    n = min(int(workers) or os.cpu_count() or 1, len(names))
-    try:
-        if n > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with multiprocessing.get_context("fork").Pool(n) as pool:
-                fitted = dict(_logged(pool.imap_unordered(_fit_case, range(len(names))), names, log))
-        else:
-            fitted = dict(_logged(map(_fit_case, range(len(names))), names, log))
-    finally:
-        _FIT_STATE.clear()
+    results = forked_map(_fit_case, range(len(names)), workers, _FIT_STATE,
+                         space=space, basis=BakeBasis.for_space(space), names=names)
+    fitted = dict(_logged(results, names, log))
     cases = []
     for k, name in enumerate(names):
         bake, principled, info = fitted[k]

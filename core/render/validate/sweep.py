@@ -25,6 +25,7 @@ from .. import reference as render_mod
 from ...artifact import write_text_atomic
 from ...errors import CoreError, UsageError
 from .cases import MaterialCase, find_hdri, select_materials
+from .forked import forked_map, worker_count
 from .quadrature import reference_height, render_references
 from .renderers import RENDERER_LABELS
 from .report import _camera_dict, _principled_params, make_report, write_contact_sheet
@@ -201,7 +202,7 @@ def validate(
                       weight=cost[name])
     timings["reference_seconds"] = round(time.perf_counter() - ref_start, 1)
     timings["reference_cpu_seconds"] = round(reference_cpu, 1)
-    timings["reference_workers"] = _workers(reference_workers, len(tasks))
+    timings["reference_workers"] = worker_count(reference_workers, len(tasks))
     if run is not None:
         if progress.remaining("renders"):
             log("references done; waiting for the renders")
@@ -418,12 +419,6 @@ def _reference_cost(height: int) -> float:
     return 1.0 + 0.5 * max(math.log2(max(int(height), 64) / 64), 0.0)
 
 
-def _workers(requested: int | None, n_tasks: int) -> int:
-    """Reference processes: ``requested``, or one per CPU core for 0/None; never more than the tasks."""
-    n = int(requested) if requested else (os.cpu_count() or 1)
-    return max(1, min(n, n_tasks))
-
-
 #: What the forked reference workers inherit (set just before the pool starts, cleared after).
 _WORKER_STATE: dict = {}
 
@@ -446,25 +441,13 @@ def _reference_task(task):
 def _reference_results(cases, envs, camera, heights, tasks, workers):
     """Yield ``((hdris, case index), per HDRI (reference image, bake image), CPU seconds)`` for every task.
 
-    With more than one worker and the ``fork`` start method (Linux), in a process pool whose workers
-    inherit the cases (MERL tables are not re-sent); otherwise in this process. The results do not
-    depend on the order or the process (each image is computed alone, by the same code).
+    In :func:`.forked.forked_map`'s worker processes, which inherit the cases (MERL tables are not
+    re-sent), the largest levels first, so that no long task starts last. The results do not depend on
+    the order or the process (each image is computed alone, by the same code).
     """
-    import multiprocessing
-
-    _WORKER_STATE.update(cases=cases, envs=envs, camera=camera, heights=heights)
-    try:
-        n = _workers(workers, len(tasks))
-        if n > 1 and "fork" in multiprocessing.get_all_start_methods():
-            # The largest levels first, so that no long task starts last.
-            order = sorted(tasks, key=lambda t: -heights[cases[t[1]].name])
-            with multiprocessing.get_context("fork").Pool(n) as pool:
-                yield from pool.imap_unordered(_reference_task, order)
-        else:
-            for task in tasks:
-                yield _reference_task(task)
-    finally:
-        _WORKER_STATE.clear()
+    order = sorted(tasks, key=lambda t: -heights[cases[t[1]].name])
+    yield from forked_map(_reference_task, order, workers, _WORKER_STATE,
+                          cases=cases, envs=envs, camera=camera, heights=heights)
 
 
 def _reusable(job: dict, manifest: dict, previous: dict | None, same_bake: dict) -> bool:
