@@ -203,8 +203,9 @@ def start_from_material(material, loaded):
     source = f"{material.name} (its Principled BSDF)"
     status = "; ".join([start.summary(), *notes, *start.notes])
     live.start_at(material, loaded, start.lab, source, status)
-    live.remember_start(material, {"source": source, "status": status, "lab": start.lab.tolist(), "inputs": values,
-                         "delta_e": start.delta_e, "space_fingerprint": loaded.fingerprint})
+    live.remember_start(material, {"source": source, "status": status, "lab": start.lab.tolist(),
+                                   "inputs": values, "delta_e": start.delta_e,
+                                   "space_fingerprint": loaded.fingerprint})
     _set_comparison(material, start)
     return start
 
@@ -218,8 +219,8 @@ def start_from_file(material, loaded, path: Path) -> str:
     lab, distance = into_hull(space, space.basis.to_lab(project_file(space.basis, Path(path))))
     status = f"started from {Path(path).name}" + (" (moved into the space of real materials)" if distance > 1e-9 else "")
     live.start_at(material, loaded, lab, Path(path).name, status)
-    live.remember_start(material, {"source": Path(path).name, "status": status, "lab": lab.tolist(), "file": str(path),
-                         "space_fingerprint": loaded.fingerprint})
+    live.remember_start(material, {"source": Path(path).name, "status": status, "lab": lab.tolist(),
+                                   "file": str(path), "space_fingerprint": loaded.fingerprint})
     return status
 
 

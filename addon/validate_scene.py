@@ -6,9 +6,9 @@ The core (``core/render/validate/``, no bpy) writes a job list (JSON, kind
 :func:`render_jobs` here. Each job names an HDRI, a material -- a lookup texture written by
 ``core.bake.lut.write_lut`` (``"lut"``) or Principled parameters from ``core.bake.lobes.fit_principled``
 (``"params"``) -- a seed, an output EXR path and, optionally, its own ``samples`` per pixel (else the
-list's ``samples``). The scene is :func:`.render_scene.build_scene`'s (sphere
-under the HDRI, the same camera as the numpy reference, Cycles CPU, 1 bounce, Gaussian 0.01 px filter,
-view "Standard", opaque film), built once per HDRI; materials are swapped on the persistent scene.
+list's ``samples``). The scene is :func:`.render_scene.build_scene`'s (sphere under the HDRI, the same
+camera as the numpy reference, Cycles CPU, 1 bounce, Gaussian 0.01 px filter, view "Standard", opaque
+film), built once per HDRI; materials are swapped on the persistent scene.
 
 Principled BSDF (Blender 5.0 sockets): ``Base Color``, ``Metallic``, ``Roughness`` and ``Specular IOR
 Level`` from the fit; everything the fitted model (``core.bake.lobes.principled_brdf``) lacks is switched off:
@@ -106,7 +106,8 @@ def render_jobs(manifest: dict, progress=None) -> dict:
     ``manifest``: ``kind``/``format_version`` (checked), ``camera`` (``core.render.reference.Camera`` fields),
     ``hdris`` {name: EXR path}, ``samples``, ``threads`` and ``jobs`` [{``id``, ``hdri``, ``material``,
     ``kind`` ("bake" or "principled"), ``lut`` or ``params``, ``seed``, ``out``, optional ``samples``}].
-    ``progress(message)`` is called after each render. Returns ``{"timings": {...}, "n_renders": int, "blender": version}``.
+    ``progress(message)`` is called after each render. Returns ``{"timings": {...}, "n_renders": int,
+    "blender": version}``.
     """
     if not isinstance(manifest, dict):
         raise ValueError(f"not a {JOBS_KIND} job list: a JSON {type(manifest).__name__}, not an object")
