@@ -131,6 +131,17 @@ def test_matches_tabulate_exactly_for_a_coated_material(library):
     np.testing.assert_array_equal(L.evaluate_at_cells([m], cells)[0], table)
 
 
+def test_materials_sharing_a_coat_evaluate_as_each_alone(library):
+    # The coats' values and weights are computed once per chunk for every material that shares them
+    # (30 coats under 70 materials): each material must still get exactly its own values.
+    cells = basis_cells()[::97]
+    coated = [m for m in library if isinstance(m.brdf, A.Coated)]
+    assert len({m.brdf.coat for m in coated}) < len(coated)  # some coats are shared
+    together = L.evaluate_at_cells(coated, cells)
+    for i, m in enumerate(coated):
+        np.testing.assert_array_equal(together[i], L.evaluate_at_cells([m], cells)[0], err_msg=m.name)
+
+
 def test_grazing_cells_are_zero_and_bare_lobes_work():
     g = merl_grid()
     below = np.flatnonzero((g.cos_i <= 0) | (g.cos_o <= 0))[:50]

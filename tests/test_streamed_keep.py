@@ -56,19 +56,28 @@ def test_add_centred_refuses_a_block_of_another_shape(small_library):
         fit.add_centred(blocks[0].astype(np.float64), 0)
 
 
-def test_chunk_store_gives_back_what_was_appended_while_writing_behind():
+@pytest.mark.parametrize("direct", [True, False])
+def test_chunk_store_gives_back_what_was_appended_while_writing_behind(direct, tmp_path, monkeypatch):
     # Entries are written on the store's thread while the caller goes on; each comes back as appended,
-    # in any order of reading, single arrays and tuples alike.
-    from core.space.basis import ChunkStore
+    # in any order of reading, single arrays and tuples alike, with direct I/O (sizes and addresses
+    # off the 4 KiB alignment, an entry of exactly 4 KiB, a strided one) and through the file cache.
+    from core.space import basis as basis_module
+    from core.space.basis import DIRECT_ALIGNMENT, ChunkStore
 
+    if not direct:
+        monkeypatch.setattr(basis_module, "_direct_file", lambda directory: None)
+    elif basis_module._direct_file(tmp_path) is None:
+        pytest.skip(f"no direct I/O on this system or in {tmp_path}'s file system")
     rng = np.random.default_rng(3)
     entries = [rng.random((7, 50 + i, 3), dtype=np.float32) if i % 2 else
                (rng.random((40, 9 + i), dtype=np.float32), rng.random((5, 2), dtype=np.float32)) for i in range(9)]
-    store = ChunkStore()
+    entries += [rng.random(DIRECT_ALIGNMENT // 4, dtype=np.float32), rng.random((30, 8), dtype=np.float32)[:, ::2]]
+    store = ChunkStore(tmp_path)
+    assert (store._fd is not None) == direct
     try:
         for entry in entries:
             store.append(entry)
-        for i in (8, 0, 5, 3, 1, 2, 7, 6, 4):
+        for i in (8, 0, 10, 5, 3, 1, 9, 2, 7, 6, 4):
             back = store.read(i)
             if isinstance(entries[i], tuple):
                 assert isinstance(back, tuple) and len(back) == 2

@@ -362,10 +362,12 @@ class _CellGeometry:
         self.cos_theta_d = np.cos(td)
         self._wi = self._wo = None
         # Kept for all the lobes evaluated on these cells: tan^2 of both directions and 4 cos_i cos_o
-        # (for GGX shadowing), and each coat's attenuation of its base (many materials share a coat).
+        # (for GGX shadowing), and each coat's value and attenuation of its base (70 of the default
+        # library's materials share 30 coats).
         self._tan2 = None
         self._four_cos = None
         self._coat_weights = {}
+        self._coat_values = {}
 
     def directions(self):
         if self._wi is None:
@@ -394,6 +396,15 @@ class _CellGeometry:
             self._coat_weights[key] = (1.0 - coated.coat_albedo(self.ci)) * (1.0 - coated.coat_albedo(self.co))
         return self._coat_weights[key]
 
+    def coat_value(self, coated: A.Coated) -> np.ndarray:
+        """The coat lobe's own values (N, 3) in 1/sr, evaluated once for every material sharing it (read-only)."""
+        key = coated.coat
+        if key not in self._coat_values:
+            value = _evaluate(key, self)
+            value.flags.writeable = False
+            self._coat_values[key] = value
+        return self._coat_values[key]
+
 
 def _evaluate(brdf, geo: _CellGeometry) -> np.ndarray:
     """(N, 3) float64 values of ``brdf`` at the cells of ``geo``, 1/sr; fast paths for the analytic lobes."""
@@ -403,7 +414,7 @@ def _evaluate(brdf, geo: _CellGeometry) -> np.ndarray:
             out += _evaluate(lobe, geo)
         return out
     if isinstance(brdf, A.Coated):
-        return _evaluate(brdf.coat, geo) + geo.coat_weight(brdf) * _evaluate(brdf.base, geo)
+        return geo.coat_value(brdf) + geo.coat_weight(brdf) * _evaluate(brdf.base, geo)
     if isinstance(brdf, A.Lambertian):
         value = np.array(brdf.albedo_rgb) / np.pi
         if geo.all_valid:  # a read-only broadcast view: no (N, 3) array is written for a constant

@@ -8,6 +8,7 @@ have published coordinates: the affine R^2 of our L against theirs, per componen
 from __future__ import annotations
 
 import contextlib
+import os
 import tempfile
 import threading
 import time
@@ -43,27 +44,65 @@ def evaluate_nbrdf_folder(folder: str | Path, cells: np.ndarray, progress: Progr
     return [p.stem for p in files], values
 
 
+#: Alignment of direct I/O: buffers, offsets and lengths in multiples of it (a page; every Linux block size divides it).
+DIRECT_ALIGNMENT = 4096
+
+
+def _aligned_bytes(nbytes: int) -> np.ndarray:
+    """A uint8 array of ``nbytes`` whose data starts on a :data:`DIRECT_ALIGNMENT` boundary."""
+    raw = np.empty(nbytes + DIRECT_ALIGNMENT, dtype=np.uint8)
+    start = -raw.ctypes.data % DIRECT_ALIGNMENT
+    return raw[start : start + nbytes]
+
+
+def _padded(nbytes: int) -> int:
+    return -(-nbytes // DIRECT_ALIGNMENT) * DIRECT_ALIGNMENT
+
+
+def _direct_file(directory: str | Path | None) -> int | None:
+    """An unnamed temporary file opened for direct I/O (Linux: ``O_TMPFILE | O_DIRECT``), or None where the
+    system or the file system has none (then the store writes through the file cache)."""
+    if not (hasattr(os, "O_TMPFILE") and hasattr(os, "O_DIRECT")):
+        return None
+    try:
+        fd = os.open(str(directory or tempfile.gettempdir()), os.O_RDWR | os.O_TMPFILE | os.O_DIRECT, 0o600)
+    except OSError:
+        return None
+    try:  # some file systems take the flag and refuse the transfers: try one block
+        probe = _aligned_bytes(DIRECT_ALIGNMENT)
+        if os.pwrite(fd, probe, 0) != DIRECT_ALIGNMENT or os.preadv(fd, [probe], 0) != DIRECT_ALIGNMENT:
+            raise OSError("short transfer")
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
 class ChunkStore:
     """float32 chunks kept between passes in an unnamed temporary file, not in memory.
 
-    Written chunks sit in the operating system's file cache while memory allows (reading them back
-    costs no re-evaluation), and count against no process's resident memory. The file has no name
-    on disk and vanishes when closed or when the process dies. An entry is one array or a tuple of
-    them; :meth:`read` gives it back as it was appended.
+    Where the system allows it (Linux), the file is written and read with direct I/O, around the
+    file cache: a buffered write of the 1.3 GB a build keeps cost 2.7 s of CPU in the kernel on the
+    reference machine, a direct one 0.04 s (its 0.8 s of transfer run beside the computation), and
+    the kept chunks take no memory at all. Elsewhere the chunks go through the file cache, which
+    counts against no process's resident memory either. The file has no name on disk and vanishes
+    when closed or when the process dies. An entry is one array or a tuple of them; :meth:`read`
+    gives it back as it was appended.
 
     Each entry is written on a thread of its own while the caller goes on (file writes release the
-    GIL; copying a chunk into the file cache took a quarter of the main thread's time per chunk), at
-    most one entry behind :meth:`append`: an array appended must not be changed afterwards. A failed
-    write raises its ``OSError`` from the next :meth:`append`, :meth:`flush` or :meth:`read`.
+    GIL), at most one entry behind :meth:`append`: an array appended must not be changed afterwards.
+    A failed write raises its ``OSError`` from the next :meth:`append`, :meth:`flush` or :meth:`read`.
     """
 
     def __init__(self, directory: str | Path | None = None):
-        self._file = tempfile.TemporaryFile(dir=directory)
+        self._fd = _direct_file(directory)
+        self._file = tempfile.TemporaryFile(dir=directory) if self._fd is None else None
         self._lock = threading.Lock()  # one seek-and-transfer at a time on the shared file position
         self._size = 0
         self._entries: list[tuple[bool, list[tuple[int, tuple[int, ...]]]]] = []
         self._writer = ThreadPoolExecutor(max_workers=1)
         self._pending: Future | None = None
+        self._staging: np.ndarray | None = None  # the writer's aligned buffer for direct writes
 
     def append(self, entry: np.ndarray | tuple[np.ndarray, ...]) -> None:
         single = not isinstance(entry, tuple)
@@ -71,17 +110,29 @@ class ChunkStore:
         spans = []
         for array in arrays:
             spans.append((self._size, array.shape))
-            self._size += array.nbytes
+            self._size += array.nbytes if self._fd is None else _padded(array.nbytes)
         self.flush()  # the previous entry: at most one waits in memory, and its error surfaces here
-        self._pending = self._writer.submit(self._write, arrays, spans[0][0])
+        self._pending = self._writer.submit(self._write, arrays, [offset for offset, _ in spans])
         self._entries.append((single, spans))
 
-    def _write(self, arrays: list[np.ndarray], offset: int) -> None:
-        with self._lock:
-            self._file.seek(offset)
-            for array in arrays:
-                self._file.write(memoryview(array).cast("B"))
-            self._file.flush()
+    def _write(self, arrays: list[np.ndarray], offsets: list[int]) -> None:
+        if self._fd is None:
+            with self._lock:
+                self._file.seek(offsets[0])
+                for array in arrays:
+                    self._file.write(memoryview(array).cast("B"))
+                self._file.flush()
+            return
+        for array, offset in zip(arrays, offsets):
+            data = memoryview(array).cast("B")
+            size = _padded(len(data))
+            if size != len(data) or array.ctypes.data % DIRECT_ALIGNMENT:
+                if self._staging is None or len(self._staging) < size:
+                    self._staging = _aligned_bytes(size)
+                self._staging[: len(data)] = np.frombuffer(data, dtype=np.uint8)
+                data = memoryview(self._staging[:size])
+            if os.pwrite(self._fd, data, offset) != size:
+                raise OSError("a short write to the temporary file of the streamed build")
 
     def flush(self) -> None:
         """Wait until every appended entry is in the file; raises the ``OSError`` of a failed write."""
@@ -94,12 +145,20 @@ class ChunkStore:
         single, spans = self._entries[index]
         arrays = []
         for offset, shape in spans:
-            out = np.empty(shape, dtype=np.float32)
-            with self._lock:
-                self._file.seek(offset)
-                if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
-                    raise OSError("the temporary file of the streamed build was truncated")
-            arrays.append(out)
+            nbytes = int(np.prod(shape, dtype=np.int64)) * 4
+            if self._fd is None:
+                buffer = np.empty(nbytes, dtype=np.uint8)
+                with self._lock:
+                    self._file.seek(offset)
+                    done = self._file.readinto(memoryview(buffer))
+                expected = nbytes
+            else:
+                buffer = _aligned_bytes(_padded(nbytes))
+                done = os.preadv(self._fd, [memoryview(buffer)], offset)
+                expected = len(buffer)
+            if done != expected:
+                raise OSError("the temporary file of the streamed build was truncated")
+            arrays.append(buffer[:nbytes].view(np.float32).reshape(shape))
         return arrays[0] if single else tuple(arrays)
 
     def close(self) -> None:
@@ -108,7 +167,11 @@ class ChunkStore:
         except OSError:  # closing anyway: nothing will be read back
             pass
         self._writer.shutdown()
-        self._file.close()
+        if self._fd is None:
+            self._file.close()
+        else:
+            os.close(self._fd)
+            self._fd = -1  # closed; never a valid descriptor again
 
 
 def one_blas_thread():
@@ -141,8 +204,10 @@ class StreamedValues:
     """BRDF values of ``n`` materials produced chunk by chunk of cells, for several passes over the chunks.
 
     ``evaluate_part(rows, part)`` returns the values (len(part), m, 3) float32 of the materials
-    ``part`` (a slice of range(n)) at the cells ``rows`` (a slice of the cells); the materials of a
-    chunk are evaluated in two halves on two threads. ``first_pass(chunks)`` evaluates each chunk in
+    ``part`` (a slice of range(n)) at the cells ``rows`` (a slice of the cells); with ``split`` the
+    materials of a chunk are evaluated in two halves on two threads, for evaluations that release
+    the GIL most of the time (the networks' matrix products; the analytic lobes' many small numpy
+    operations ran slower in two threads than in one). ``first_pass(chunks)`` evaluates each chunk in
     turn (the next one while the caller works on the current) and yields ``(index, values)``;
     ``again(chunks)`` yields the same arrays later, read back from a :class:`ChunkStore` (or
     evaluated again when ``scratch`` is False or no temporary file can be written). Use as a
@@ -154,16 +219,19 @@ class StreamedValues:
     again (used when nothing could be kept).
     """
 
-    def __init__(self, evaluate_part: Callable[[slice, slice], np.ndarray], n: int, scratch: bool = True):
+    def __init__(self, evaluate_part: Callable[[slice, slice], np.ndarray], n: int, scratch: bool = True,
+                 split: bool = True):
         self.evaluate_part = evaluate_part
         self.n = int(n)
         self._scratch = scratch
         self._store: ChunkStore | None = None
         self._redo: Callable[[int, np.ndarray], tuple] | None = None
-        self._pool = ThreadPoolExecutor(max_workers=2)
+        self._pool = ThreadPoolExecutor(max_workers=2) if split else None
 
     def evaluate(self, rows: slice) -> np.ndarray:
         """Values (n, m, 3) float32 of every material at the cells ``rows``."""
+        if self._pool is None:
+            return np.asarray(self.evaluate_part(rows, slice(0, self.n)), dtype=np.float32)
         out = np.empty((self.n, rows.stop - rows.start, 3), dtype=np.float32)
         half = (self.n + 1) // 2
 
@@ -212,7 +280,8 @@ class StreamedValues:
 
     def close(self) -> None:
         self._drop_store()
-        self._pool.shutdown()
+        if self._pool is not None:
+            self._pool.shutdown()
 
     def _drop_store(self) -> None:
         if self._store is not None:

@@ -137,16 +137,18 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         mos = scoring.result().subset(attributes=ATTRIBUTES)
         positions, residual = stimulus_positions(basis, mos.stimuli, load_published_L(upstream.serrano_dir))
         log(f"  {len(mos.stimuli)} rated stimuli; affine-map residual RMS (L units) {np.round(residual, 2).tolist()}")
-        log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
-        report(0.62, "fitting 14 RBF functionals")
-        # Needed only for the normalisation at the end: fitted on the thread beside pass 2, whose main
-        # thread leaves a core idle while it computes each chunk's components.
-        fitting = beside.submit(AttributeFunctionals(random_state=0).fit, positions, mos.scores, ATTRIBUTES)
         merl_x = coordinates(basis.to_lab(basis.training_coefficients_))
         merl_hull = Hull(merl_x)
         log(f"extending the library by {N_EXTENDED} materials inside the hull (Sec. 3.2)")
-        report(0.7, "extending the library")
+        report(0.62, "extending the library")
+        # Drawn before the fit starts beside it: the Gibbs sampler's many small steps hold the GIL,
+        # and beside the fit they took 1.1 s instead of 0.2 s.
         indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
+        log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
+        report(0.7, "fitting 14 RBF functionals")
+        # Needed only for the normalisation at the end: fitted on the thread beside pass 2, whose main
+        # thread leaves a core idle while it computes each chunk's components.
+        fitting = beside.submit(AttributeFunctionals(random_state=0).fit, positions, mos.scores, ATTRIBUTES)
         # Pass 2: the components and the projections of all mixtures, chunk by chunk.
         sums = np.zeros((N_EXTENDED, 3, basis.n_components))
         with ThreadPoolExecutor(max_workers=2) as pool:
@@ -209,7 +211,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # kept between the two passes in a temporary file, never at all cells in memory.
     fit = StreamedFit(cells, len(materials))
     evaluate = lambda rows, part: evaluate_at_cells(materials[part], cells[rows])  # noqa: E731
-    with one_blas_thread(), StreamedValues(evaluate, len(materials)) as source:
+    with one_blas_thread(), StreamedValues(evaluate, len(materials), split=False) as source:
         # Pass 2 needs the centred blocks (the components) and every MIXTURE_STRIDE-th cell's values
         # (the mixtures): kept instead of the values, 1.125 times their size, with no second mapping.
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
