@@ -93,8 +93,9 @@ def open_space(space: str | os.PathLike | None, cache_dir: Path, log: Log = _log
         else:
             space = "human"
     if space == "default":
-        log(f"opening the embedded default space (built once into {cache_dir}, ~1-3 min)")
-        return load_or_build_default(cache_dir, log=lambda m: log("  " + m)), {"source": "default"}
+        log(f"opening the embedded default space (built once into {cache_dir}, under a minute)")
+        # workers=1: no process is forked from Blender's (its threads could hold locks the child needs).
+        return load_or_build_default(cache_dir, log=lambda m: log("  " + m), workers=1), {"source": "default"}
     root = core_data.resolve_data_dir(core_data.DATASETS)
     path = _human_cache_path(cache_dir)
     if path.is_file():
@@ -104,7 +105,7 @@ def open_space(space: str | os.PathLike | None, cache_dir: Path, log: Log = _log
         except ArtifactError as exc:
             log(f"rebuilding the human-rated space: {exc}")
     log(f"building the human-rated space from {root} (several minutes, once)")
-    built = build_human_space(root, log=lambda m: log("  " + m))
+    built = build_human_space(root, log=lambda m: log("  " + m), workers=1)  # no fork in Blender
     built.save(path)
     return built, {"source": "human", "data": str(root), "cache": str(path)}
 

@@ -161,7 +161,7 @@ def _bind_result(target, job, kind: str) -> None:
 
 class APPEARANCE_OT_use_builtin_space(MaterialOperator, Operator):
     """Edit with the built-in control space: works offline; its attributes are predicted by a model, \
-not rated by people. Built once on first use (about a minute), then cached"""
+not rated by people. Built once on first use (under a minute), then cached"""
 
     bl_idname = "appearance.use_builtin_space"
     bl_label = "Built-in Space"
@@ -180,8 +180,9 @@ not rated by people. Built once on first use (about a minute), then cached"""
             from ..core.space.build import load_or_build_default
 
             job.report("loading the built-in space" if path.is_file()
-                       else "building the built-in space (about a minute, only once)")
-            space = load_or_build_default(path.parent, log=job.log)
+                       else "building the built-in space (under a minute, only once)")
+            # workers=1: no process is forked from Blender's (its threads could hold locks the child needs).
+            space = load_or_build_default(path.parent, log=job.log, workers=1)
             job.report("preparing the baker")
             return session.add(space, path)
 
@@ -247,7 +248,7 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
                 job.report(message, fraction)  # the panel's progress bar
                 job.check()  # stops the build when cancelled
 
-            space = build_human_space(found, log=job.log, progress=built)  # job.log stops it too
+            space = build_human_space(found, log=job.log, progress=built, workers=1)  # job.log stops it too
             job.report("saving the space")
             space.save(path)
             return session.add(space, path)

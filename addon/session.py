@@ -317,7 +317,7 @@ def known_spaces() -> list[KnownSpace]:
     built with ``python -m core build-space``) and from the spaces loaded in this session.
     """
     out = [_describe('BUILTIN', builtin_space_path(), "Built-in library", "predicted",
-                     "built on first use (about a minute, offline)"),
+                     "built on first use (under a minute, offline)"),
            _describe('HUMAN', human_space_path(), "Serrano et al. 2016", "human",
                      "not on this computer yet: download or build it")]
     seen = {_key(k.path) for k in out}

@@ -4,7 +4,8 @@ Pure numpy/scipy; never imports bpy. Sub-packages follow the pipeline, each impo
 before it (tests/test_layers.py checks this):
 
 - base modules: ``errors`` (the one exception hierarchy), ``artifact`` (versioned files, atomic writes,
-  readers that check sizes first), ``outputs`` (output-path checks), ``limits`` (the colour controls' bounds).
+  readers that check sizes first), ``outputs`` (output-path checks), ``limits`` (the colour controls' bounds),
+  ``forked`` (tasks mapped over forked processes, one per core).
 - ``brdf``: the MERL grid, MERL files, neural and analytic BRDF models, colour, the analytic library.
 - ``upstream``: locating, verifying and downloading the public data; the authors' published numbers.
 - ``perception``: survey ratings and mean opinion scores, RBF functionals, the attribute predictor.

@@ -277,6 +277,20 @@ def test_tabulate_shape_horizon_and_fast_path():
     np.testing.assert_array_equal(A.tabulate(lambda wi, wo: lambertian.evaluate(wi, wo)), A.tabulate(lambertian))
 
 
+def test_merl_grid_is_half_diff_to_io_at_every_cell():
+    # merl_grid takes each angle's sine and cosine on its own axis and broadcasts them: the directions
+    # must be half_diff_to_io's at every cell, bit for bit, and the half and difference vectors too.
+    grid = merl_grid()
+    wi, wo = half_diff_to_io(grid.theta_h, grid.theta_d, grid.phi_d)
+    np.testing.assert_array_equal(grid.wi, wi)
+    np.testing.assert_array_equal(grid.wo, wo)
+    th, td, pd = grid.theta_h, grid.theta_d, grid.phi_d
+    np.testing.assert_array_equal(grid.half, np.stack([np.sin(th), np.zeros_like(th), np.cos(th)], axis=1))
+    np.testing.assert_array_equal(grid.diff, np.stack([np.sin(td) * np.cos(pd), np.sin(td) * np.sin(pd),
+                                                       np.cos(td)], axis=1))
+    assert not grid.wi.flags.writeable and not grid.half.flags.writeable
+
+
 def test_tabulate_lookup_at_cell_centres_is_exact():
     brdf = SMOOTH_MODELS["ggx-gold"] + SMOOTH_MODELS["sheen"]
     table = A.tabulate(brdf)

@@ -309,6 +309,22 @@ def two_attributes(data):
     return X, Y, model
 
 
+@pytest.mark.parametrize("n_jobs", [2, -1])
+def test_folds_in_forked_processes_give_the_same_functionals(two_attributes, n_jobs):
+    # cv_mse_grid's folds computed in forked processes are summed in fold order: the same CV MSE grid
+    # and the same fitted functionals, bit for bit, as in one process.
+    X, Y, model = two_attributes
+    grids = (0.5, 2.0), (0.01, 0.1), (8, 12), 4
+    serial = cv_mse_grid(X, Y, *grids)[1]
+    np.testing.assert_array_equal(cv_mse_grid(X, Y, *grids, n_jobs=n_jobs)[1], serial)
+    forked = AttributeFunctionals(n_centers=(8, 12), betas=(0.5, 2.0), ridges=(0.01, 0.1), cv=4,
+                                  n_jobs=n_jobs).fit(X, Y, ["glossy", "metallic"])
+    np.testing.assert_array_equal(forked.cv_mse_, model.cv_mse_)
+    np.testing.assert_array_equal(forked.predict(X), model.predict(X))
+    with pytest.raises(ValueError, match="n_jobs"):
+        cv_mse_grid(X, Y, *grids, n_jobs=-3)
+
+
 def test_attribute_functionals_fit_each_attribute_by_its_own_cv(two_attributes):
     X, Y, model = two_attributes
     assert model.attributes_ == ("glossy", "metallic") and model.cv_mse_.shape == (2,)

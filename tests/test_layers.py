@@ -40,7 +40,7 @@ SCRIPT_DIRS = ("tools", "benchmarks")
 #: layers. Packages on one line are peers and do not import each other, except the base modules (the
 #: first line), which may. ``core`` itself is the package ``core/__init__.py`` (``__version__``).
 CORE_ORDER = (
-    ("core", "core.errors", "core.artifact", "core.outputs", "core.limits"),
+    ("core", "core.errors", "core.artifact", "core.outputs", "core.limits", "core.forked"),
     ("core.brdf",),
     ("core.upstream",),
     ("core.perception",),

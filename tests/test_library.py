@@ -142,6 +142,22 @@ def test_materials_sharing_a_coat_evaluate_as_each_alone(library):
         np.testing.assert_array_equal(together[i], L.evaluate_at_cells([m], cells)[0], err_msg=m.name)
 
 
+def test_coat_tables_from_forked_workers_are_those_computed_here(library, monkeypatch):
+    # tabulate_coats computes the missing coat tables in forked processes while ``meanwhile`` runs here,
+    # and keeps them: the same tables as computed in this process, for each coat.
+    coats = list(dict.fromkeys(m.brdf.coat for m in library if isinstance(m.brdf, A.Coated)))[:5]
+    here = {coat: A.coat_albedo_table(coat) for coat in coats}
+    monkeypatch.setattr(A, "_COAT_TABLES", {})
+    assert not any(A.has_coat_albedo_table(coat) for coat in coats)
+    materials = [A.Coated(A.Lambertian(0.5), coat) for coat in coats]
+    assert L.tabulate_coats(materials, workers=2, meanwhile=lambda: "done") == "done"
+    for coat in coats:
+        assert A.has_coat_albedo_table(coat)
+        np.testing.assert_array_equal(A.coat_albedo_table(coat), here[coat])
+    with pytest.raises(ValueError, match="coat albedo table"):
+        A.remember_coat_albedo_tables({coats[0]: np.zeros((3, 3))})
+
+
 def test_grazing_cells_are_zero_and_bare_lobes_work():
     g = merl_grid()
     below = np.flatnonzero((g.cos_i <= 0) | (g.cos_o <= 0))[:50]

@@ -59,8 +59,9 @@ def _build_in_background(material_name: str, node_name: str, path: Path) -> None
             from ...core.space.build import load_or_build_default
 
             job.report("loading the built-in space" if builtin.is_file()
-                       else "building the built-in space (about a minute, only once)")
-            loaded = session.add(load_or_build_default(builtin.parent, log=job.log), builtin)
+                       else "building the built-in space (under a minute, only once)")
+            # workers=1: no process is forked from Blender's (its threads could hold locks the child needs).
+            loaded = session.add(load_or_build_default(builtin.parent, log=job.log, workers=1), builtin)
         job.report("fitting the Principled BSDF to the space's library")
         result = build_from_space(loaded.space, log=job.log)
         result.save(path)

@@ -23,7 +23,6 @@ Pure numpy; never imports bpy.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -43,13 +42,16 @@ __all__ = [
     "Sheen",
     "Sum",
     "alpha_from_roughness",
+    "coat_albedo_table",
     "directional_albedo",
     "erfc",
     "fresnel_conductor",
     "fresnel_dielectric",
     "fresnel_schlick",
+    "has_coat_albedo_table",
     "microfacet_d",
     "plastic",
+    "remember_coat_albedo_tables",
     "sheen_d",
     "sheen_lambda",
     "smith_g1",
@@ -566,14 +568,41 @@ class Sum(_LobeOps):
 _COAT_MU = np.sin(np.linspace(0.0, np.pi / 2, 65)[1:]) ** 1.5
 
 
-@lru_cache(maxsize=256)
-def _coat_albedo_table(coat: Microfacet) -> np.ndarray:
-    """Directional albedo (len(_COAT_MU), 3) of ``coat`` at the cosines ``_COAT_MU``; cached per coat."""
-    mu = _COAT_MU
-    wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=1)
-    table = np.stack([directional_albedo(coat, w, n_samples=64 * 64) for w in wo])
-    table.flags.writeable = False
-    return table
+_COAT_TABLES: dict[Microfacet, np.ndarray] = {}
+_COAT_TABLES_KEPT = 256
+
+
+def coat_albedo_table(coat: Microfacet) -> np.ndarray:
+    """Directional albedo (len(_COAT_MU), 3), dimensionless, of ``coat`` at the cosines ``_COAT_MU``.
+
+    Computed once per coat and process (about 0.07 s) and kept, read-only; see
+    :func:`remember_coat_albedo_tables` for tables computed elsewhere.
+    """
+    table = _COAT_TABLES.get(coat)
+    if table is None:
+        mu = _COAT_MU
+        wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=1)
+        table = np.stack([directional_albedo(coat, w, n_samples=64 * 64) for w in wo])
+        remember_coat_albedo_tables({coat: table})
+    return _COAT_TABLES[coat]
+
+
+def remember_coat_albedo_tables(tables) -> None:
+    """Keep ``tables`` ({coat: table}), each as :func:`coat_albedo_table` computes it (e.g. in another process)."""
+    for coat, table in dict(tables).items():
+        table = np.array(table, dtype=np.float64)
+        if not isinstance(coat, Microfacet) or table.shape != (len(_COAT_MU), 3) or not np.all(np.isfinite(table)):
+            raise ValueError(f"a coat albedo table must be a Microfacet's ({len(_COAT_MU)}, 3) finite values, "
+                             f"got {type(coat).__name__} and {table.shape}")
+        table.flags.writeable = False
+        if coat not in _COAT_TABLES and len(_COAT_TABLES) >= _COAT_TABLES_KEPT:
+            _COAT_TABLES.pop(next(iter(_COAT_TABLES)))  # the oldest
+        _COAT_TABLES[coat] = table
+
+
+def has_coat_albedo_table(coat: Microfacet) -> bool:
+    """Whether :func:`coat_albedo_table` of ``coat`` is kept already (costs nothing)."""
+    return coat in _COAT_TABLES
 
 
 @dataclass(frozen=True)
@@ -597,7 +626,7 @@ class Coated(_LobeOps):
 
     def coat_albedo(self, cos_theta) -> np.ndarray:
         """The coat's directional albedo E (..., 3), dimensionless, at cosines ``cos_theta`` (...)."""
-        table = _coat_albedo_table(self.coat)
+        table = coat_albedo_table(self.coat)
         c = np.clip(np.asarray(cos_theta, dtype=np.float64), 0.0, 1.0)
         if np.all(table == table[:, :1]):  # grey coat (dielectric): one interpolation instead of three
             e = np.repeat(np.interp(c, _COAT_MU, table[:, 0])[..., None], 3, axis=-1)

@@ -134,10 +134,24 @@ def merl_grid() -> Grid:
     """Geometry of every MERL cell at the angles of :func:`cell_angles`; cached, arrays are read-only."""
     th, td, pd = cell_angles()
     TH, TD, PD = (a.reshape(-1) for a in np.meshgrid(th, td, pd, indexing="ij"))
-    wi, wo = half_diff_to_io(TH, TD, PD)
-    st, sd = np.sin(TH), np.sin(TD)
-    half = np.stack([st, np.zeros_like(st), np.cos(TH)], axis=1)
-    diff = np.stack([sd * np.cos(PD), sd * np.sin(PD), np.cos(TD)], axis=1)
+    # half_diff_to_io's formulas, with each angle's sine and cosine taken on its own axis (90, 90 and
+    # 180 values) and broadcast, instead of on all 1.46 million cells: the same products, bit for bit,
+    # in 0.3 s instead of 0.8 s (every build starts with this grid).
+    sh, ch = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    sd, cd = np.sin(td)[None, :, None], np.cos(td)[None, :, None]
+    dx, dy, dz = sd * np.cos(pd), sd * np.sin(pd), cd
+    shape = (len(th), len(td), len(pd), 3)
+
+    def vectors(x, y, z):
+        out = np.empty(shape)
+        out[..., 0], out[..., 1], out[..., 2] = x, y, z
+        return out.reshape(-1, 3)
+
+    half = vectors(sh, 0.0, ch)
+    diff = vectors(dx, dy, dz)
+    # _rotate_y by theta_h of d (incident) and of d reflected about the half vector, (-x, -y, z) (outgoing).
+    wi = vectors(dx * ch + dz * sh, dy, -dx * sh + dz * ch)
+    wo = vectors(-dx * ch + dz * sh, -dy, dx * sh + dz * ch)
     grid = Grid(TH, TD, PD, half, diff, wi, wo)
     for array in (TH, TD, PD, half, diff, wi, wo):
         array.flags.writeable = False

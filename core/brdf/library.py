@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..forked import forked_call, worker_count
 from . import analytic as A
 from .grid import N_CELLS, N_PHI_D, N_THETA_D, cell_angles, merl_grid
 
@@ -33,6 +34,7 @@ __all__ = [
     "evaluate_at_cells",
     "make_brdf",
     "procedural_library",
+    "tabulate_coats",
 ]
 
 FAMILIES = (
@@ -333,6 +335,38 @@ def procedural_library(seed: int = 2016, n_per_family: int | None = None) -> lis
 
 # --------------------------------------------------------------------------------------------------
 # Evaluation at MERL cells
+
+
+def _coats(brdf) -> list[A.Microfacet]:
+    """The coats of the Coated lobes in ``brdf`` (a lobe or a sum of lobes)."""
+    if isinstance(brdf, A.Sum):
+        return [coat for lobe in brdf.lobes for coat in _coats(lobe)]
+    if isinstance(brdf, A.Coated):
+        return [brdf.coat, *_coats(brdf.base)]
+    return []
+
+
+def _coat_tables(coats) -> dict:
+    return {coat: A.coat_albedo_table(coat) for coat in coats}
+
+
+def tabulate_coats(materials, workers: int | None = None, meanwhile: Callable[[], object] | None = None):
+    """Compute the coat albedo tables (:func:`.analytic.coat_albedo_table`) of ``materials`` that this process
+    lacks, in ``workers`` forked processes (None or 0: one per CPU core; 1: here), and keep them here.
+
+    ``meanwhile()``, when given, runs here while the workers compute; its value is returned. The default
+    library's 30 coats take 2 s of CPU, all of it before its first cells can be evaluated, and the
+    tables are small Python-bound loops that run no faster in threads; in processes they run on
+    every core. The same tables either way: each depends on its coat alone.
+    """
+    brdfs = [m.brdf if isinstance(m, LibraryMaterial) else m for m in materials]
+    missing = list(dict.fromkeys(c for brdf in brdfs for c in _coats(brdf) if not A.has_coat_albedo_table(c)))
+    n = worker_count(workers, len(missing)) if missing else 1
+    pending = [forked_call(_coat_tables, missing[i::n], fork=n > 1) for i in range(n)] if missing else []
+    value = meanwhile() if meanwhile is not None else None
+    for later in pending:
+        A.remember_coat_albedo_tables(later.result())
+    return value
 
 
 _CHUNK = 1 << 16

@@ -31,6 +31,8 @@ from sklearn.model_selection import KFold
 from sklearn.utils.validation import check_is_fitted
 from threadpoolctl import threadpool_limits
 
+from ..forked import forked_map
+
 __all__ = [
     "DEFAULT_BETAS",
     "DEFAULT_N_CENTERS",
@@ -420,7 +422,7 @@ def _grid(values, name: str, positive: bool, integer: bool = False) -> np.ndarra
 
 def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[float] = DEFAULT_RIDGES,
                 n_centers: int | Sequence[int] = 10, cv: int = 5, random_state=0, normalize: bool = True,
-                bias: bool = True) -> tuple[dict, np.ndarray]:
+                bias: bool = True, n_jobs: int | None = None) -> tuple[dict, np.ndarray]:
     """K-fold cross-validated MSE of every (n_centers, beta, ridge) for every column of ``Y``.
 
     ``X`` (n, d) inputs, ``Y`` (n, m) scores (a 1-D ``y`` is one column). Folds come from
@@ -430,23 +432,46 @@ def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[f
 
     Returns ``(grid, mse)``: ``grid`` maps ``"n_centers"``, ``"beta"``, ``"ridge"`` to the sorted,
     de-duplicated grid values; ``mse`` has shape (len(n_centers), len(beta), len(ridge), m).
+
+    ``n_jobs``: the folds in that many forked processes (scikit-learn's convention: None is 1, -1 one
+    per CPU core; :func:`core.forked.forked_map`), summed in fold order, so any ``n_jobs`` gives the
+    same numbers. Fork only from a process with no other threads running (not from inside Blender).
     """
     X = _check_X(X)
     Y = np.asarray(Y, dtype=np.float64)
     Y = _check_Y(Y[:, None] if Y.ndim == 1 else Y, X.shape[0])
     grid = {"n_centers": _grid(n_centers, "n_centers", positive=True, integer=True),
             "beta": _grid(betas, "betas", positive=True), "ridge": _grid(ridges, "ridges", positive=False)}
+    folds = _folds(X.shape[0], cv, random_state)
+    workers = 0 if n_jobs == -1 else (1 if n_jobs is None else int(n_jobs))
+    if workers < 0:
+        raise ValueError(f"n_jobs must be None, -1 or a positive number of processes; got {n_jobs!r}")
+    per_fold = dict(forked_map(_fold_sse, range(len(folds)), workers, _FOLD_STATE, X=X, Y=Y, grid=grid,
+                               folds=folds, random_state=random_state, normalize=normalize, bias=bias))
     sse = np.zeros((grid["n_centers"].size, grid["beta"].size, grid["ridge"].size, Y.shape[1]))
-    for train, test in _folds(X.shape[0], cv, random_state):
-        for a, n_c in enumerate(grid["n_centers"]):
-            centers = _kmeans_centers(X[train], int(n_c), random_state)
-            for i, beta in enumerate(grid["beta"]):
-                H_train = _activations(X[train], centers, beta, normalize)
-                H_test = _activations(X[test], centers, beta, normalize)
-                for j, ridge in enumerate(grid["ridge"]):
-                    W, b = _solve(H_train, Y[train], ridge, bias)
-                    sse[a, i, j] += np.sum((H_test @ W + b - Y[test]) ** 2, axis=0)
+    for k in range(len(folds)):  # in fold order: the same sums whichever process computed which fold
+        sse += per_fold[k]
     return grid, sse / X.shape[0]
+
+
+_FOLD_STATE: dict = {}  # what cv_mse_grid's workers read (inherited by the forked ones)
+
+
+def _fold_sse(k: int) -> tuple[int, np.ndarray]:
+    """Fold ``k``'s held-out squared errors (n_c, n_beta, n_ridge, m) over the grid, with its index."""
+    state = _FOLD_STATE
+    X, Y, grid = state["X"], state["Y"], state["grid"]
+    train, test = state["folds"][k]
+    sse = np.zeros((grid["n_centers"].size, grid["beta"].size, grid["ridge"].size, Y.shape[1]))
+    for a, n_c in enumerate(grid["n_centers"]):
+        centers = _kmeans_centers(X[train], int(n_c), state["random_state"])
+        for i, beta in enumerate(grid["beta"]):
+            H_train = _activations(X[train], centers, beta, state["normalize"])
+            H_test = _activations(X[test], centers, beta, state["normalize"])
+            for j, ridge in enumerate(grid["ridge"]):
+                W, b = _solve(H_train, Y[train], ridge, state["bias"])
+                sse[a, i, j] = np.sum((H_test @ W + b - Y[test]) ** 2, axis=0)
+    return k, sse
 
 
 def _best(grid: dict, mse: np.ndarray) -> dict:
@@ -522,12 +547,14 @@ class AttributeFunctionals:
     """
 
     def __init__(self, n_centers: int | Sequence[int] = DEFAULT_N_CENTERS, betas: Sequence[float] = DEFAULT_BETAS,
-                 ridges: Sequence[float] = DEFAULT_RIDGES, cv: int = 5, random_state: int = 0):
+                 ridges: Sequence[float] = DEFAULT_RIDGES, cv: int = 5, random_state: int = 0,
+                 n_jobs: int | None = None):
         self.n_centers = n_centers
         self.betas = betas
         self.ridges = ridges
         self.cv = cv
         self.random_state = random_state
+        self.n_jobs = n_jobs  # cross-validation folds in forked processes (see cv_mse_grid); the same result
 
     def fit(self, X, Y, attributes: Sequence[str]) -> AttributeFunctionals:
         """Fit one functional per column of ``Y`` (n, n_attr), scores in [0, 1], on inputs ``X`` (n, d); return self."""
@@ -536,7 +563,8 @@ class AttributeFunctionals:
         attributes = tuple(str(a) for a in attributes)
         if len(attributes) != Y.shape[1] or len(set(attributes)) != len(attributes):
             raise ValueError(f"attributes must be {Y.shape[1]} distinct names, one per column of Y; got {attributes}")
-        grid, mse = cv_mse_grid(X, Y, self.betas, self.ridges, self.n_centers, self.cv, self.random_state)
+        grid, mse = cv_mse_grid(X, Y, self.betas, self.ridges, self.n_centers, self.cv, self.random_state,
+                                n_jobs=self.n_jobs)
         centers = {}  # k-means on all of X, once per number of centres (it does not depend on Y)
         self.models_, cv_mse = [], []
         for k in range(Y.shape[1]):

@@ -166,12 +166,16 @@ class ChunkStore:
             self.flush()
         except OSError:  # closing anyway: nothing will be read back
             pass
-        self._writer.shutdown()
         if self._fd is None:
+            self._writer.shutdown()
             self._file.close()
-        else:
-            os.close(self._fd)
-            self._fd = -1  # closed; never a valid descriptor again
+            return
+        fd, self._fd = self._fd, -1  # never a valid descriptor again
+        # The file system takes about a second to free the 1.3 GB of blocks a direct-I/O build wrote
+        # (the file cache's were never written): closed on the writer's thread while the build goes
+        # on, which the interpreter joins before it exits.
+        self._writer.submit(os.close, fd)
+        self._writer.shutdown(wait=False)
 
 
 def one_blas_thread():

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..forked import forked_call
 from .basis import NbrdfCells, StreamedValues, fit_streamed, one_blas_thread
-from .control import ControlSpace, coordinates, hull_range
+from .control import ControlSpace, coordinates, hull_range, hull_range_points
 from ..perception.functionals import AttributeFunctionals
 from .hull import Hull, convex_combination_of_nearest, gibbs_sample
 from .pca import PCSpace, StreamedFit, basis_cells, cell_chunks
@@ -110,13 +111,14 @@ def extend_library(basis: PCSpace, hull: Hull, values: np.ndarray, n: int, seed:
 
 
 def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
-                      progress: Progress | None = None) -> ControlSpace:
+                      progress: Progress | None = None, workers: int | None = None) -> ControlSpace:
     """The human-rated control space from an upstream data folder (``merl_nbrdf`` and ``serrano2016``).
 
     Streamed over chunks of cells (:class:`.pcaspace.StreamedFit`): about 0.5 GB of memory at most,
     the networks' values kept between the two passes in an unnamed temporary file of about 1.3 GB
     (evaluated again if none can be written). ``progress(fraction, message)``, when given, is
-    called often (fraction from 0 to 1) for a progress bar; ``log`` gets the stage lines.
+    called often (fraction from 0 to 1) for a progress bar; ``log`` gets the stage lines. ``workers``:
+    1 forks no process (inside Blender), anything else fits the functionals in a forked one.
     """
     upstream = Upstream(root)
     started = time.perf_counter()
@@ -146,9 +148,13 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         indices, weights = extension_mixtures(merl_hull, N_EXTENDED, seed)
         log("fitting 14 RBF functionals (beta and ridge by 5-fold cross-validation)")
         report(0.7, "fitting 14 RBF functionals")
-        # Needed only for the normalisation at the end: fitted on the thread beside pass 2, whose main
-        # thread leaves a core idle while it computes each chunk's components.
-        fitting = beside.submit(AttributeFunctionals(random_state=0).fit, positions, mos.scores, ATTRIBUTES)
+        # Needed only for the normalisation at the end: fitted beside pass 2, whose main thread leaves
+        # a core idle while it computes each chunk's components. In a forked process where allowed
+        # (the pass's threads only wait for work now): on a thread, its many small steps and the
+        # pass's contended for the GIL.
+        fit_functionals = AttributeFunctionals(random_state=0).fit
+        fitting = (beside.submit(fit_functionals, positions, mos.scores, ATTRIBUTES) if workers == 1 else
+                   forked_call(fit_functionals, positions, mos.scores, ATTRIBUTES))
         # Pass 2: the components and the projections of all mixtures, chunk by chunk.
         sums = np.zeros((N_EXTENDED, 3, basis.n_components))
         with ThreadPoolExecutor(max_workers=2) as pool:
@@ -190,28 +196,33 @@ DEFAULT_SEED = 2016
 MIXTURE_STRIDE = 8
 
 
-def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSpace:
+def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int | None = None) -> ControlSpace:
     """The embedded default: works offline from the committed code and predictor coefficients alone.
 
     Basis of the procedural analytic library (:mod:`core.brdf.library`); attribute scores PREDICTED
     from each BRDF by the shipped predictor (:mod:`core.perception.predictor`), never human ratings;
     functionals trained on them, at the library materials and at ``2 N_EXTENDED`` mixtures of them
     (:func:`default_mixtures`), each scored from its own BRDF; hull of the library. Deterministic for
-    a given seed on a given machine.
+    a given seed on a given machine. ``workers``: processes for the library's coat tables
+    (:func:`.library.tabulate_coats`) and the functionals' cross-validation (None: one per core, 1:
+    none forked, as inside Blender); the same space whatever their number.
     """
-    from ..brdf.library import evaluate_at_cells, procedural_library
-    from ..perception.predictor import load_default, statistic_cells
+    from ..brdf.library import evaluate_at_cells, procedural_library, tabulate_coats
+    from ..perception.predictor import load_default
 
     started = time.perf_counter()
     materials = procedural_library(seed)
-    cells = basis_cells()
     names = [m.name for m in materials]
     log(f"tabulating {len(materials)} analytic materials")
+    with one_blas_thread():  # two forked workers, each with BLAS threads of its own, took 2.5 s, not 1.1 s
+        cells = tabulate_coats(materials, workers, meanwhile=basis_cells)
     # Streamed as the human-rated space is: the library is evaluated chunk by chunk of cells and
     # kept between the two passes in a temporary file, never at all cells in memory.
     fit = StreamedFit(cells, len(materials))
     evaluate = lambda rows, part: evaluate_at_cells(materials[part], cells[rows])  # noqa: E731
-    with one_blas_thread(), StreamedValues(evaluate, len(materials), split=False) as source:
+    predictor = load_default()
+    with one_blas_thread(), StreamedValues(evaluate, len(materials), split=False) as source, \
+            ThreadPoolExecutor(max_workers=1) as beside:
         # Pass 2 needs the centred blocks (the components) and every MIXTURE_STRIDE-th cell's values
         # (the mixtures): kept instead of the values, 1.125 times their size, with no second mapping.
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
@@ -220,6 +231,14 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
         x = coordinates(basis.to_lab(basis.training_coefficients_))
         hull = Hull(x)
         indices, weights = default_mixtures(hull, N_EXTENDED, seed)
+        log(f"scores {predictor.label}")
+        # The scores need no basis, only the mixtures: computed on a thread beside pass 2, whose own
+        # threads mostly run long numpy loops and matrix products that release the GIL.
+        # The normalisation's Gibbs samples, in a process of their own: beside the scores on a thread,
+        # the sampler's many small steps and the scores' contended for the GIL (2.1 s instead of 0.85 s).
+        # Forked before the scoring thread starts; the store's writer thread only waits for work.
+        range_points = forked_call(hull_range_points, hull, seed, fork=workers != 1)
+        scoring = beside.submit(_predicted_scores, predictor, materials, cells, indices, weights)
         # Pass 2: the components and the projections of the mixtures, chunk by chunk, over every
         # MIXTURE_STRIDE-th cell (the sums scaled to all cells).
         sums = np.zeros((len(indices), 3, basis.n_components))
@@ -229,9 +248,8 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
                 rows = fit.chunks[i]
                 sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
                 sums += MIXTURE_STRIDE * mixture_sums(basis, sparse_values, sparse, indices, weights, pool=pool)
+        scores, points = scoring.result(), range_points.result()
     mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
-    predictor = load_default()
-    log(f"scores {predictor.label}")
     # The functionals learn the predictor's linear score (the logit of the predicted score), not the
     # score: the logistic link is nearly flat at low and high scores, and functionals fitted on the
     # squashed scores inherited plateaus (|grad metallic| 0.011-0.055 over the whole fabric cluster,
@@ -243,18 +261,16 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # cluster's value and then rose steeply (metallic |grad| 0.18 at red-fabric, 1.5 mid-path): the
     # Fig. 1 demo's first step was 2.6 times the median. A convex combination of BRDFs is a BRDF, so
     # the predictor scores the gaps from their own BRDFs (benchmarks/bench_uniformity.py).
-    # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
-    read = np.intersect1d(cells, statistic_cells())
-    library_values = evaluate_at_cells(materials, read)
-    mixed_values = mixed_brdfs(library_values, indices, weights)
-    scores = predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
     log(f"fitting 14 RBF functionals on the predicted scores' logits of {len(names)} materials and "
         f"{len(indices)} mixtures")
     # A few hundred points: BLAS threads only add overhead to the fits' small least-squares problems,
-    # and on a busy machine they spun (the fit took 6.6 s instead of 1.2 s). The same numbers.
+    # and on a busy machine they spun (the fit took 6.6 s instead of 1.2 s). The cross-validation's folds
+    # go to ``workers`` forked processes (the pass's threads have ended): 0.6 s instead of 1.1 s, the
+    # same numbers.
     with one_blas_thread():
-        functionals = AttributeFunctionals(random_state=0).fit(np.vstack([x, mixed_x]), scores, ATTRIBUTES)
-        functionals.set_range(*hull_range(functionals, hull, seed))
+        functionals = AttributeFunctionals(random_state=0, n_jobs=-1 if workers is None else workers).fit(
+            np.vstack([x, mixed_x]), scores, ATTRIBUTES)
+        functionals.set_range(*hull_range(functionals, hull, points=points))
     provenance = {
         "name": "Built-in library",
         "scores": "predicted",
@@ -269,6 +285,19 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print) -> ControlSp
     # No timings in the provenance: the artefact must be reproducible bit for bit.
     log(f"built in {time.perf_counter() - started:.1f} s")
     return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
+
+
+def _predicted_scores(predictor, materials, cells: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The predictor's linear scores (n + m, n_attr) of the library ``materials`` and of their mixtures
+    ``weights`` (m, k) of ``indices`` (m, k), from their BRDFs at the basis ``cells`` it reads."""
+    from ..brdf.library import evaluate_at_cells
+    from ..perception.predictor import statistic_cells
+
+    # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
+    read = np.intersect1d(cells, statistic_cells())
+    library_values = evaluate_at_cells(materials, read)
+    mixed_values = mixed_brdfs(library_values, indices, weights)
+    return predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
 
 
 def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray]:
@@ -290,16 +319,21 @@ def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.n
             np.vstack([weights, np.column_stack([1.0 - t, t, np.zeros(n)])]))
 
 
-def mixed_brdfs(values: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def mixed_brdfs(values: np.ndarray, indices: np.ndarray, weights: np.ndarray, batch: int = 20) -> np.ndarray:
     """The mixed BRDFs (m, N, 3) of ``weights`` (m, k) of ``values[indices]`` (values (n, N, 3) in 1/sr).
 
     Mixed in float32 as :func:`mixture_sums` mixes them before projecting, for the few thousand
     cells the predictor reads.
     """
     w = np.asarray(weights).astype(np.float32)[:, :, None, None]
-    mixed = values[indices[:, 0]] * w[:, 0]
-    for j in range(1, indices.shape[1]):
-        mixed += values[indices[:, j]] * w[:, j]
+    mixed = np.empty((len(indices), *values.shape[1:]), dtype=np.result_type(values, w))
+    # A batch of mixtures at a time keeps the gathered temporaries in cache (8x faster for 600
+    # mixtures of 9,247 cells than all at once); the same float32 products and sums.
+    for start in range(0, len(indices), batch):
+        idx, wb, out = indices[start : start + batch], w[start : start + batch], mixed[start : start + batch]
+        np.multiply(values[idx[:, 0]], wb[:, 0], out=out)
+        for j in range(1, idx.shape[1]):
+            out += values[idx[:, j]] * wb[:, j]
     return mixed
 
 
@@ -319,8 +353,9 @@ def default_space_path(folder: str | Path) -> Path:
     return Path(folder) / f"default-space-{__version__}-{DEFAULT_SEED}-{digest}.npz"
 
 
-def load_or_build_default(folder: str | Path, log: Log = print) -> ControlSpace:
-    """The default space from the cache in ``folder``, built (under a minute of CPU) and cached when missing."""
+def load_or_build_default(folder: str | Path, log: Log = print, workers: int | None = None) -> ControlSpace:
+    """The default space from the cache in ``folder``, built (under a minute of CPU) and cached when missing
+    (``workers`` as for :func:`build_default_space`)."""
     from ..artifact import ArtifactError
 
     path = default_space_path(folder)
@@ -329,6 +364,6 @@ def load_or_build_default(folder: str | Path, log: Log = print) -> ControlSpace:
             return ControlSpace.load(path)
         except ArtifactError as exc:
             log(f"rebuilding the default space: {exc}")
-    space = build_default_space(log=log)
+    space = build_default_space(log=log, workers=workers)
     space.save(path)
     return space

@@ -44,12 +44,20 @@ def coordinates(lab: np.ndarray) -> np.ndarray:
     return np.asarray(lab)[..., 0] / 100.0
 
 
-def hull_range(functionals: AttributeFunctionals, hull: Hull, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum and maximum (n_attr,) of each raw functional over the hull: its vertices plus Gibbs samples."""
+def hull_range_points(hull: Hull, seed: int = 0) -> np.ndarray:
+    """The points (n, d) :func:`hull_range` takes each functional's extremes over: the hull's vertices and
+    Gibbs samples inside it. They need no functionals, so a build may draw them while it fits those."""
     # The extremes of smooth functionals sit mostly on the boundary, which the vertices cover; the
     # samples find interior ones. Thinning by 4 is plenty for a min/max and keeps this to seconds.
     samples = gibbs_sample(hull, _NORMALISATION_SAMPLES, np.random.default_rng(seed), thin=4)
-    values = functionals.predict(np.vstack([hull.vertex_points_, samples]))
+    return np.vstack([hull.vertex_points_, samples])
+
+
+def hull_range(functionals: AttributeFunctionals, hull: Hull, seed: int = 0,
+               points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum and maximum (n_attr,) of each raw functional over the hull, at :func:`hull_range_points`
+    (``points``, when given, are those points, drawn already)."""
+    values = functionals.predict(hull_range_points(hull, seed) if points is None else points)
     return values.min(axis=0), values.max(axis=0)
 
 

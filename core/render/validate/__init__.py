@@ -17,8 +17,6 @@ checks them against :data:`THRESHOLDS`. Cycles is driven in a subprocess, by the
 
 One module per job, each importing only those above it in this list:
 
-- :mod:`.forked`: tasks mapped over one forked process per core (:func:`.forked.forked_map`), for the
-  fits and the references;
 - :mod:`.quadrature`: the reference, the sphere rendered by adaptive quadrature of the environment
   (:func:`render_reference`, :func:`render_references`, :func:`reference_height`; how and why, in its
   docstring);

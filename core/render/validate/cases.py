@@ -11,7 +11,7 @@ from .. import hdri
 from .. import reference as render_mod
 from ...bake.lobes import Bake, BakeBasis, bake_error, fit, fit_principled
 from ...space.basis import one_blas_thread
-from .forked import forked_map
+from ...forked import forked_map
 
 
 # --------------------------------------------------------------------------------------------------
@@ -72,7 +72,7 @@ def merl_cases(space, names=None, log=None, workers: int = 0) -> list[MaterialCa
     (:meth:`.bake.BakeBasis.for_space`). The reference is the table itself, nearest cell.
 
     The fits (mostly the baseline's least squares, ~1-2 s a material) run in ``workers`` processes
-    (:func:`.forked.forked_map`; 0: one per CPU core); each fit depends on its material alone, so the
+    (:func:`core.forked.forked_map`; 0: one per CPU core); each fit depends on its material alone, so the
     cases are the same whichever process fitted them.
     """
     names = list(space.training_names_) if names is None else list(names)

@@ -25,7 +25,7 @@ from .. import reference as render_mod
 from ...artifact import write_text_atomic
 from ...errors import CoreError, UsageError
 from .cases import MaterialCase, find_hdri, select_materials
-from .forked import forked_map, worker_count
+from ...forked import forked_map, worker_count
 from .quadrature import reference_height, render_references
 from .renderers import RENDERER_LABELS
 from .report import _camera_dict, _principled_params, make_report, write_contact_sheet
@@ -441,7 +441,7 @@ def _reference_task(task):
 def _reference_results(cases, envs, camera, heights, tasks, workers):
     """Yield ``((hdris, case index), per HDRI (reference image, bake image), CPU seconds)`` for every task.
 
-    In :func:`.forked.forked_map`'s worker processes, which inherit the cases (MERL tables are not
+    In :func:`core.forked.forked_map`'s worker processes, which inherit the cases (MERL tables are not
     re-sent), the largest levels first, so that no long task starts last. The results do not depend on
     the order or the process (each image is computed alone, by the same code).
     """

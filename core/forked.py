@@ -1,4 +1,5 @@
-"""The validation's parallel work: tasks mapped over one forked process per core (the fits, the references).
+"""Work in forked processes: tasks mapped over one process per core (the validation's fits and references,
+the library's coats), and single calls run meanwhile.
 
 Big inputs (MERL tables, HDRIs) reach the workers by inheritance, not by being sent: the caller's module
 keeps them in a dict its task function reads, and :func:`forked_map` fills that dict just before the
@@ -36,3 +37,34 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
             yield from map(function, tasks)
     finally:
         state.clear()
+
+
+class Later:
+    """The result of one call, computed in a forked process meanwhile, or here at once (:func:`forked_call`)."""
+
+    def __init__(self, pool, pending=None, value=None):
+        self._pool, self._pending, self._value = pool, pending, value
+
+    def result(self):
+        """The call's return value (its exception, raised here); waits for the process if need be."""
+        if self._pool is not None:
+            pool, self._pool = self._pool, None
+            try:
+                self._value = self._pending.get()
+            finally:
+                pool.close()
+                pool.join()
+        return self._value
+
+
+def forked_call(function: Callable, *args, fork: bool = True) -> Later:
+    """``function(*args)`` in one forked process while the caller goes on; ``.result()`` gives its value.
+
+    Without ``fork`` or the ``fork`` start method it runs here, at once. The arguments and the value
+    travel by pickle (keep them to arrays and plain objects). Fork only where no other thread of this
+    process may hold a lock the call needs: threads blocked waiting for work are fine.
+    """
+    if fork and "fork" in multiprocessing.get_all_start_methods():
+        pool = multiprocessing.get_context("fork").Pool(1)
+        return Later(pool, pool.apply_async(function, args))
+    return Later(None, value=function(*args))
