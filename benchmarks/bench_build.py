@@ -4,7 +4,9 @@
 
 Each step (``build-basis``, ``build-space``, ``build-default``) runs ``python -m core STEP --out ...`` in a
 fresh subprocess, so its peak resident memory (``resource.getrusage(...).ru_maxrss``, which the child
-reads of itself as it exits) is that step's alone. ``--old REF`` also runs the same steps with the core
+reads of itself as it exits) is that step's alone: the processes a build forks (the coat tables, the
+cross-validation, the Gibbs samples) share its pages copy-on-write, so their resident sets are not added;
+their CPU time is. ``--old REF`` also runs the same steps with the core
 of git revision REF (exported with ``git archive`` into a temporary folder) and then compares the two
 artefacts of each step: coordinates of the library, basis arrays, functionals, library names, hull, the
 agreement figures (``python -m core agreement``), and how many arrays of the two files are equal bit for
@@ -36,7 +38,9 @@ import json, resource, sys
 from core.cli import main
 code = main(sys.argv[1:])
 r = resource.getrusage(resource.RUSAGE_SELF)
-print(json.dumps({"rc": code, "maxrss_kib": r.ru_maxrss, "user_s": r.ru_utime, "sys_s": r.ru_stime}))
+c = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"rc": code, "maxrss_kib": r.ru_maxrss, "user_s": r.ru_utime + c.ru_utime,
+                  "sys_s": r.ru_stime + c.ru_stime}))
 """
 
 
