@@ -311,16 +311,18 @@ def two_attributes(data):
 
 @pytest.mark.parametrize("n_jobs", [2, -1])
 def test_folds_in_forked_processes_give_the_same_functionals(two_attributes, n_jobs):
-    # cv_mse_grid's folds computed in forked processes are summed in fold order: the same CV MSE grid
-    # and the same fitted functionals, bit for bit, as in one process.
+    # cv_mse_grid's folds computed in forked processes are summed in fold order: the same CV MSE grid,
+    # the same chosen settings and the same fitted functionals as in one process. Compared to 1e-12, as
+    # floats from other processes are (their BLAS sums may round differently).
     X, Y, model = two_attributes
     grids = (0.5, 2.0), (0.01, 0.1), (8, 12), 4
     serial = cv_mse_grid(X, Y, *grids)[1]
-    np.testing.assert_array_equal(cv_mse_grid(X, Y, *grids, n_jobs=n_jobs)[1], serial)
+    np.testing.assert_allclose(cv_mse_grid(X, Y, *grids, n_jobs=n_jobs)[1], serial, rtol=1e-12, atol=0)
     forked = AttributeFunctionals(n_centers=(8, 12), betas=(0.5, 2.0), ridges=(0.01, 0.1), cv=4,
                                   n_jobs=n_jobs).fit(X, Y, ["glossy", "metallic"])
-    np.testing.assert_array_equal(forked.cv_mse_, model.cv_mse_)
-    np.testing.assert_array_equal(forked.predict(X), model.predict(X))
+    assert [m.get_params() for m in forked.models_] == [m.get_params() for m in model.models_]
+    np.testing.assert_allclose(forked.cv_mse_, model.cv_mse_, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(forked.predict(X), model.predict(X), rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="n_jobs"):
         cv_mse_grid(X, Y, *grids, n_jobs=-3)
 

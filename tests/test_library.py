@@ -144,7 +144,8 @@ def test_materials_sharing_a_coat_evaluate_as_each_alone(library):
 
 def test_coat_tables_from_forked_workers_are_those_computed_here(library, monkeypatch):
     # tabulate_coats computes the missing coat tables in forked processes while ``meanwhile`` runs here,
-    # and keeps them: the same tables as computed in this process, for each coat.
+    # and keeps them: the same tables as computed in this process, for each coat. Compared to 1e-12: the
+    # tables' BLAS sums can round differently in another process (other alignment, other thread count).
     coats = list(dict.fromkeys(m.brdf.coat for m in library if isinstance(m.brdf, A.Coated)))[:5]
     here = {coat: A.coat_albedo_table(coat) for coat in coats}
     monkeypatch.setattr(A, "_COAT_TABLES", {})
@@ -153,7 +154,7 @@ def test_coat_tables_from_forked_workers_are_those_computed_here(library, monkey
     assert L.tabulate_coats(materials, workers=2, meanwhile=lambda: "done") == "done"
     for coat in coats:
         assert A.has_coat_albedo_table(coat)
-        np.testing.assert_array_equal(A.coat_albedo_table(coat), here[coat])
+        np.testing.assert_allclose(A.coat_albedo_table(coat), here[coat], rtol=1e-12, atol=0)
     with pytest.raises(ValueError, match="coat albedo table"):
         A.remember_coat_albedo_tables({coats[0]: np.zeros((3, 3))})
 
