@@ -56,18 +56,55 @@ def test_add_centred_refuses_a_block_of_another_shape(small_library):
         fit.add_centred(blocks[0].astype(np.float64), 0)
 
 
+def _direct_or_buffered(direct, folder, monkeypatch):
+    """Make the next ChunkStore in ``folder`` use direct I/O (or skip where it has none), or the file cache."""
+    import os
+
+    from core.space import basis as basis_module
+
+    if not direct:
+        monkeypatch.setattr(basis_module, "_direct_file", lambda directory: None)
+        return
+    fd = basis_module._direct_file(folder)
+    if fd is None:
+        pytest.skip(f"no direct I/O on this system or in {folder}'s file system")
+    os.close(fd)
+
+
+@pytest.mark.parametrize("direct", [True, False])
+def test_chunk_store_keeps_empty_entries_and_closes_twice(direct, tmp_path, monkeypatch):
+    # An entry may hold no values (a chunk of no cells, no materials): it comes back empty, with its
+    # shape, and the entries around it intact. Closing again does nothing (with direct I/O the first
+    # close hands the descriptor to the writer thread, which then stops).
+    from core.space.basis import ChunkStore
+
+    _direct_or_buffered(direct, tmp_path, monkeypatch)
+    rng = np.random.default_rng(5)
+    entries = [rng.random((3, 11, 3), dtype=np.float32), np.zeros((0, 11, 3), dtype=np.float32),
+               (np.zeros((4, 0), dtype=np.float32), rng.random((2, 5), dtype=np.float32)),
+               rng.random((5, 3), dtype=np.float32)]
+    store = ChunkStore(tmp_path)
+    assert (store._fd is not None) == direct
+    for entry in entries:
+        store.append(entry)
+    assert store.read(1).shape == (0, 11, 3)
+    empty, after = store.read(2)
+    assert empty.shape == (4, 0)
+    np.testing.assert_array_equal(after, entries[2][1])
+    np.testing.assert_array_equal(store.read(3), entries[3])
+    np.testing.assert_array_equal(store.read(0), entries[0])
+    store.close()
+    store.close()
+
+
 @pytest.mark.parametrize("direct", [True, False])
 def test_chunk_store_gives_back_what_was_appended_while_writing_behind(direct, tmp_path, monkeypatch):
     # Entries are written on the store's thread while the caller goes on; each comes back as appended,
     # in any order of reading, single arrays and tuples alike, with direct I/O (sizes and addresses
     # off the 4 KiB alignment, an entry of exactly 4 KiB, a strided one) and through the file cache.
-    from core.space import basis as basis_module
     from core.space.basis import DIRECT_ALIGNMENT, ChunkStore
 
-    if not direct:
-        monkeypatch.setattr(basis_module, "_direct_file", lambda directory: None)
-    elif basis_module._direct_file(tmp_path) is None:
-        pytest.skip(f"no direct I/O on this system or in {tmp_path}'s file system")
+    _direct_or_buffered(direct, tmp_path, monkeypatch)
     rng = np.random.default_rng(3)
     entries = [rng.random((7, 50 + i, 3), dtype=np.float32) if i % 2 else
                (rng.random((40, 9 + i), dtype=np.float32), rng.random((5, 2), dtype=np.float32)) for i in range(9)]

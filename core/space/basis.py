@@ -55,6 +55,11 @@ def _aligned_bytes(nbytes: int) -> np.ndarray:
     return raw[start : start + nbytes]
 
 
+def _bytes_of(array: np.ndarray) -> np.ndarray:
+    """The bytes of the C-contiguous ``array`` as a flat uint8 view (``memoryview.cast`` refuses empty arrays)."""
+    return array.reshape(-1).view(np.uint8)
+
+
 def _padded(nbytes: int) -> int:
     return -(-nbytes // DIRECT_ALIGNMENT) * DIRECT_ALIGNMENT
 
@@ -103,6 +108,7 @@ class ChunkStore:
         self._writer = ThreadPoolExecutor(max_workers=1)
         self._pending: Future | None = None
         self._staging: np.ndarray | None = None  # the writer's aligned buffer for direct writes
+        self._closed = False
 
     def append(self, entry: np.ndarray | tuple[np.ndarray, ...]) -> None:
         single = not isinstance(entry, tuple)
@@ -120,17 +126,17 @@ class ChunkStore:
             with self._lock:
                 self._file.seek(offsets[0])
                 for array in arrays:
-                    self._file.write(memoryview(array).cast("B"))
+                    self._file.write(_bytes_of(array))
                 self._file.flush()
             return
         for array, offset in zip(arrays, offsets):
-            data = memoryview(array).cast("B")
+            data = _bytes_of(array)
             size = _padded(len(data))
             if size != len(data) or array.ctypes.data % DIRECT_ALIGNMENT:
                 if self._staging is None or len(self._staging) < size:
                     self._staging = _aligned_bytes(size)
-                self._staging[: len(data)] = np.frombuffer(data, dtype=np.uint8)
-                data = memoryview(self._staging[:size])
+                self._staging[: len(data)] = data
+                data = self._staging[:size]
             if os.pwrite(self._fd, data, offset) != size:
                 raise OSError("a short write to the temporary file of the streamed build")
 
@@ -162,6 +168,10 @@ class ChunkStore:
         return arrays[0] if single else tuple(arrays)
 
     def close(self) -> None:
+        """Wait for the last write and drop the file; closing a closed store does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.flush()
         except OSError:  # closing anyway: nothing will be read back
