@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import traceback
 from collections.abc import Callable, Iterator, Sequence
+
+from .errors import CoreError
 
 
 def worker_count(requested: int | None, n_tasks: int) -> int:
@@ -39,32 +42,87 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
         state.clear()
 
 
+class ForkedProcessError(CoreError):
+    """A forked process ended before it gave its result back (killed, e.g. for lack of memory)."""
+
+
+class _RemoteTraceback(Exception):
+    """The traceback of an error raised in a forked process, as text (the error's ``__cause__``)."""
+
+    def __str__(self):
+        return "\n\n" + self.args[0]
+
+
+def _call_and_send(connection, function: Callable, args: tuple) -> None:
+    """In the forked process: ``function(*args)`` sent back as (True, value, None) or (False, error, traceback)."""
+    try:
+        message = (True, function(*args), None)
+    except BaseException as exc:  # KeyboardInterrupt too: the caller decides what it means
+        message = (False, exc, traceback.format_exc())
+    try:
+        connection.send(message)
+    except Exception as exc:  # a value or an error that does not pickle: nothing was written yet
+        connection.send((False, ForkedProcessError(f"the result of {_name(function)} could not be sent back from "
+                                                   f"its forked process: {exc}"), traceback.format_exc()))
+    finally:
+        connection.close()
+
+
+def _name(function: Callable) -> str:
+    return getattr(function, "__qualname__", None) or repr(function)
+
+
 class Later:
     """The result of one call, computed in a forked process meanwhile, or here at once (:func:`forked_call`)."""
 
-    def __init__(self, pool, pending=None, value=None):
-        self._pool, self._pending, self._value = pool, pending, value
+    def __init__(self, process=None, connection=None, name: str = "", value=None):
+        self._process, self._connection, self._name = process, connection, name
+        self._ok, self._value = True, value
 
     def result(self):
-        """The call's return value (its exception, raised here); waits for the process if need be."""
-        if self._pool is not None:
-            pool, self._pool = self._pool, None
+        """The call's return value (its exception, raised here); waits for the process if need be.
+
+        Raises :class:`ForkedProcessError` if the process died before answering; interrupted while
+        waiting (KeyboardInterrupt), it stops the process first.
+        """
+        if self._process is not None:
+            process, connection, self._process, self._connection = self._process, self._connection, None, None
             try:
-                self._value = self._pending.get()
+                try:
+                    self._ok, self._value, remote = connection.recv()
+                except EOFError:  # the process's end of the pipe closed with nothing sent: it died
+                    process.join()
+                    self._ok, self._value, remote = False, ForkedProcessError(
+                        f"the forked process computing {self._name} ended without a result "
+                        f"(exit code {process.exitcode}; killed for lack of memory?)"), None
+                if remote is not None:
+                    self._value.__cause__ = _RemoteTraceback(remote)
+            except BaseException:  # interrupted while waiting: the process's work is not wanted any more
+                process.terminate()
+                raise
             finally:
-                pool.close()
-                pool.join()
+                connection.close()
+                process.join()
+        if not self._ok:
+            raise self._value
         return self._value
 
 
 def forked_call(function: Callable, *args, fork: bool = True) -> Later:
     """``function(*args)`` in one forked process while the caller goes on; ``.result()`` gives its value.
 
-    Without ``fork`` or the ``fork`` start method it runs here, at once. The arguments and the value
-    travel by pickle (keep them to arrays and plain objects). Fork only where no other thread of this
-    process may hold a lock the call needs: threads blocked waiting for work are fine.
+    Without ``fork`` or the ``fork`` start method it runs here, at once. The arguments reach the process
+    by inheritance; the value (or the error) comes back by pickle (keep it to arrays and plain objects).
+    Fork only where no other thread of this process may hold a lock the call needs: threads blocked
+    waiting for work are fine. The process is a daemon: it cannot fork processes of its own, and it is
+    stopped if this process exits without asking for the result.
     """
     if fork and "fork" in multiprocessing.get_all_start_methods():
-        pool = multiprocessing.get_context("fork").Pool(1)
-        return Later(pool, pool.apply_async(function, args))
-    return Later(None, value=function(*args))
+        context = multiprocessing.get_context("fork")
+        receive, send = context.Pipe(duplex=False)
+        process = context.Process(target=_call_and_send, args=(send, function, args), daemon=True,
+                                  name=f"forked {_name(function)}")
+        process.start()
+        send.close()  # the child's copy is then the only one: closed when it exits, answer or not
+        return Later(process, receive, _name(function))
+    return Later(value=function(*args))

@@ -2,11 +2,13 @@
 
 import multiprocessing
 import os
+import signal
+import time
 
 import numpy as np
 import pytest
 
-from core.forked import forked_call, forked_map, worker_count
+from core.forked import ForkedProcessError, forked_call, forked_map, worker_count
 
 _STATE: dict = {}
 needs_fork = pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork here")
@@ -22,6 +24,15 @@ def _pid_and_sum(values):
 
 def _fails(message):
     raise ValueError(message)
+
+
+def _dies(code):
+    os._exit(code)
+
+
+def _sleeps(seconds):
+    time.sleep(seconds)
+    return seconds
 
 
 def test_forked_map_gives_every_task_once_with_the_inherited_state():
@@ -42,8 +53,11 @@ def test_forked_call_runs_meanwhile_in_another_process_or_here(fork):
 def test_forked_call_raises_the_calls_error(fork):
     if fork:
         later = forked_call(_fails, "no such coat", fork=True)
-        with pytest.raises(ValueError, match="no such coat"):
+        with pytest.raises(ValueError, match="no such coat") as raised:
             later.result()
+        assert "_fails" in str(raised.value.__cause__)  # the forked process's traceback, as text
+        with pytest.raises(ValueError, match="no such coat"):
+            later.result()  # asked again: the same error, not None
     else:
         with pytest.raises(ValueError, match="no such coat"):
             forked_call(_fails, "no such coat", fork=False)
@@ -52,3 +66,33 @@ def test_forked_call_raises_the_calls_error(fork):
 def test_worker_count_is_the_request_or_the_cores_and_never_more_than_the_tasks():
     assert worker_count(3, 10) == 3 and worker_count(3, 2) == 2 and worker_count(0, 1) == 1
     assert worker_count(None, 1000) == (os.cpu_count() or 1)
+
+
+@needs_fork
+def test_a_forked_call_whose_process_dies_raises_instead_of_waiting_for_ever():
+    # A process killed before it answers (the kernel's out-of-memory killer, say) sends nothing: the
+    # caller gets one clear error naming the call and the exit code, not a hang.
+    later = forked_call(_dies, 3)
+    with pytest.raises(ForkedProcessError, match="_dies.*exit code 3"):
+        later.result()
+
+
+@needs_fork
+def test_an_interrupted_wait_stops_the_forked_process():
+    # Ctrl-C while waiting for the result: the process is stopped at once, not waited for (it would
+    # sleep 60 s).
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    later = forked_call(_sleeps, 60)
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    started = time.monotonic()
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.3)
+        with pytest.raises(KeyboardInterrupt):
+            later.result()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert time.monotonic() - started < 10
+    assert not [p for p in multiprocessing.active_children() if p.name == "forked _sleeps"]
