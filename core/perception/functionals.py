@@ -433,9 +433,10 @@ def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[f
     Returns ``(grid, mse)``: ``grid`` maps ``"n_centers"``, ``"beta"``, ``"ridge"`` to the sorted,
     de-duplicated grid values; ``mse`` has shape (len(n_centers), len(beta), len(ridge), m).
 
-    ``n_jobs``: the folds in that many forked processes (scikit-learn's convention: None is 1, -1 one
-    per CPU core; :func:`core.forked.forked_map`), summed in fold order, so any ``n_jobs`` gives the
-    same numbers. Fork only from a process with no other threads running (not from inside Blender).
+    ``n_jobs``: the folds in that many forked processes (scikit-learn's convention, None is 1 and -1 one
+    per CPU core, plus the builds' 0, also one per core; :func:`core.forked.forked_map`), summed in
+    fold order, so any ``n_jobs`` gives the same numbers. Fork only from a process with no other
+    threads running (not from inside Blender).
     """
     X = _check_X(X)
     Y = np.asarray(Y, dtype=np.float64)
@@ -445,7 +446,7 @@ def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[f
     folds = _folds(X.shape[0], cv, random_state)
     workers = 0 if n_jobs == -1 else (1 if n_jobs is None else int(n_jobs))
     if workers < 0:
-        raise ValueError(f"n_jobs must be None, -1 or a positive number of processes; got {n_jobs!r}")
+        raise ValueError(f"n_jobs must be None, -1, 0 or a positive number of processes; got {n_jobs!r}")
     per_fold = dict(forked_map(_fold_sse, range(len(folds)), workers, _FOLD_STATE, X=X, Y=Y, grid=grid,
                                folds=folds, random_state=random_state, normalize=normalize, bias=bias))
     sse = np.zeros((grid["n_centers"].size, grid["beta"].size, grid["ridge"].size, Y.shape[1]))
