@@ -178,3 +178,22 @@ def test_centred_blocks_are_the_same_from_contiguous_and_strided_values(small_li
         assert not values[:, rows].flags.c_contiguous
         np.testing.assert_array_equal(fast, fit.centred(values[:, rows], i))
         np.testing.assert_array_equal(fast, fit.centred(values[:, rows].astype(np.float64), i))
+
+
+def test_transfers_go_on_until_everything_moved_and_fail_in_one_line_when_nothing_moves():
+    # Linux moves at most ~2 GiB per pwrite/preadv: the store's transfers take as many calls as needed
+    # (here 700 bytes a call), and one that moves nothing (a truncated file) is an OSError saying so.
+    from core.space.basis import _transfer
+
+    data = np.arange(4096, dtype=np.uint8)
+    target = bytearray(4096 + 100)
+
+    def move(fd, view, at):
+        n = min(len(view), 700)
+        target[at : at + n] = view[:n]
+        return n
+
+    assert _transfer(move, -1, data, 100, "write to") == 4096
+    assert bytes(target[100:]) == data.tobytes()
+    with pytest.raises(OSError, match="could not read from the temporary file of the streamed build: 0 of 4096"):
+        _transfer(lambda fd, view, at: 0, -1, data, 0, "read from")

@@ -582,22 +582,30 @@ def coat_albedo_table(coat: Microfacet) -> np.ndarray:
     if table is None:
         mu = _COAT_MU
         wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=1)
-        table = np.stack([directional_albedo(coat, w, n_samples=64 * 64) for w in wo])
-        remember_coat_albedo_tables({coat: table})
-    return _COAT_TABLES[coat]
+        table = _keep_coat_albedo_table(coat, np.stack([directional_albedo(coat, w, n_samples=64 * 64) for w in wo]))
+    return table
 
 
 def remember_coat_albedo_tables(tables) -> None:
     """Keep ``tables`` ({coat: table}), each as :func:`coat_albedo_table` computes it (e.g. in another process)."""
     for coat, table in dict(tables).items():
-        table = np.array(table, dtype=np.float64)
-        if not isinstance(coat, Microfacet) or table.shape != (len(_COAT_MU), 3) or not np.all(np.isfinite(table)):
-            raise ValueError(f"a coat albedo table must be a Microfacet's ({len(_COAT_MU)}, 3) finite values, "
-                             f"got {type(coat).__name__} and {table.shape}")
-        table.flags.writeable = False
-        if coat not in _COAT_TABLES and len(_COAT_TABLES) >= _COAT_TABLES_KEPT:
-            _COAT_TABLES.pop(next(iter(_COAT_TABLES)))  # the oldest
-        _COAT_TABLES[coat] = table
+        _keep_coat_albedo_table(coat, table)
+
+
+def _keep_coat_albedo_table(coat, table) -> np.ndarray:
+    """``table`` checked, kept read-only for ``coat`` (the oldest of :data:`_COAT_TABLES_KEPT` dropped) and returned."""
+    table = np.array(table, dtype=np.float64)
+    if not isinstance(coat, Microfacet) or table.shape != (len(_COAT_MU), 3) or not np.all(np.isfinite(table)):
+        raise ValueError(f"a coat albedo table must be a Microfacet's ({len(_COAT_MU)}, 3) finite values, "
+                         f"got {type(coat).__name__} and {table.shape}")
+    table.flags.writeable = False
+    while coat not in _COAT_TABLES and len(_COAT_TABLES) >= _COAT_TABLES_KEPT:
+        try:  # another thread may drop or add one meanwhile: dropping any old one is enough
+            _COAT_TABLES.pop(next(iter(_COAT_TABLES)), None)
+        except (StopIteration, RuntimeError):
+            break
+    _COAT_TABLES[coat] = table
+    return table
 
 
 def has_coat_albedo_table(coat: Microfacet) -> bool:

@@ -357,7 +357,8 @@ def tabulate_coats(materials, workers: int | None = None, meanwhile: Callable[[]
     ``meanwhile()``, when given, runs here while the workers compute; its value is returned. The default
     library's 30 coats take 2 s of CPU, all of it before its first cells can be evaluated, and the
     tables are small Python-bound loops that run no faster in threads; in processes they run on
-    every core. The same tables either way: each depends on its coat alone.
+    every core. The same tables either way, each depending on its coat alone (to ~1e-15: another
+    process's BLAS sums may round differently; they were equal bit for bit on the reference machine).
     """
     brdfs = [m.brdf if isinstance(m, LibraryMaterial) else m for m in materials]
     missing = list(dict.fromkeys(c for brdf in brdfs for c in _coats(brdf) if not A.has_coat_albedo_table(c)))

@@ -83,14 +83,32 @@ def _direct_file(directory: str | Path | None) -> int | None:
     return fd
 
 
+def _transfer(move, fd: int, data: np.ndarray, offset: int, what: str) -> int:
+    """``move(fd, view, offset)`` (os.pwrite, or a preadv) until all of ``data`` moved; its size.
+
+    Linux moves at most 0x7ffff000 bytes (a multiple of the alignment) per call, so larger entries take
+    several calls; a call that moves nothing (the end of the file, or a full disk) is an ``OSError``.
+    """
+    view, done = memoryview(data), 0
+    while done < len(view):
+        moved = move(fd, view[done:], offset + done)
+        if moved <= 0:
+            raise OSError(f"could not {what} the temporary file of the streamed build: {done} of {len(view)} bytes "
+                          f"at offset {offset}")
+        done += moved
+    return done
+
+
 class ChunkStore:
     """float32 chunks kept between passes in an unnamed temporary file, not in memory.
 
     Where the system allows it (Linux), the file is written and read with direct I/O, around the
     file cache: a buffered write of the 1.3 GB a build keeps cost 2.7 s of CPU in the kernel on the
-    reference machine, a direct one 0.04 s (its 0.8 s of transfer run beside the computation), and
-    the kept chunks take no memory at all. Elsewhere the chunks go through the file cache, which
-    counts against no process's resident memory either. The file has no name on disk and vanishes
+    reference machine, a direct one 0.04 s (its 0.8 s of transfer run beside the computation), plus
+    0.3 s for copying chunks that do not start on a 4 KiB boundary (most: numpy's large arrays start
+    16 bytes into a page) into an aligned buffer; on a disk, the kept chunks then take no memory (on a
+    tmpfs, which takes direct I/O from Linux 6.6, they take its RAM either way). Elsewhere the chunks
+    go through the file cache, which counts against no process's resident memory either. The file has no name on disk and vanishes
     when closed or when the process dies. An entry is one array or a tuple of them; :meth:`read`
     gives it back as it was appended.
 
@@ -137,8 +155,7 @@ class ChunkStore:
                     self._staging = _aligned_bytes(size)
                 self._staging[: len(data)] = data
                 data = self._staging[:size]
-            if os.pwrite(self._fd, data, offset) != size:
-                raise OSError("a short write to the temporary file of the streamed build")
+            _transfer(os.pwrite, self._fd, data, offset, "write to")
 
     def flush(self) -> None:
         """Wait until every appended entry is in the file; raises the ``OSError`` of a failed write."""
@@ -156,14 +173,11 @@ class ChunkStore:
                 buffer = np.empty(nbytes, dtype=np.uint8)
                 with self._lock:
                     self._file.seek(offset)
-                    done = self._file.readinto(memoryview(buffer))
-                expected = nbytes
-            else:
+                    if self._file.readinto(memoryview(buffer)) != nbytes:
+                        raise OSError("the temporary file of the streamed build was truncated")
+            else:  # a truncated file ends the transfer early: an OSError
                 buffer = _aligned_bytes(_padded(nbytes))
-                done = os.preadv(self._fd, [memoryview(buffer)], offset)
-                expected = len(buffer)
-            if done != expected:
-                raise OSError("the temporary file of the streamed build was truncated")
+                _transfer(lambda fd, view, at: os.preadv(fd, [view], at), self._fd, buffer, offset, "read from")
             arrays.append(buffer[:nbytes].view(np.float32).reshape(shape))
         return arrays[0] if single else tuple(arrays)
 

@@ -205,7 +205,8 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
     (:func:`default_mixtures`), each scored from its own BRDF; hull of the library. Deterministic for
     a given seed on a given machine. ``workers``: processes for the library's coat tables
     (:func:`.library.tabulate_coats`) and the functionals' cross-validation (None: one per core, 1:
-    none forked, as inside Blender); the same space whatever their number.
+    none forked, as inside Blender); the same space whatever their number (bit for bit in the builds
+    measured; another process's BLAS sums may round differently, by ~1e-15).
     """
     from ..brdf.library import evaluate_at_cells, procedural_library, tabulate_coats
     from ..perception.predictor import load_default
@@ -236,7 +237,8 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
         # threads mostly run long numpy loops and matrix products that release the GIL.
         # The normalisation's Gibbs samples, in a process of their own: beside the scores on a thread,
         # the sampler's many small steps and the scores' contended for the GIL (2.1 s instead of 0.85 s).
-        # Forked before the scoring thread starts; the store's writer thread only waits for work.
+        # Forked before the scoring thread starts; the store's writer thread may still be writing the
+        # last chunk, which the child never touches.
         range_points = forked_call(hull_range_points, hull, seed, fork=workers != 1)
         scoring = beside.submit(_predicted_scores, predictor, materials, cells, indices, weights)
         # Pass 2: the components and the projections of the mixtures, chunk by chunk, over every
