@@ -79,14 +79,10 @@ def mixture_sums(basis: PCSpace, values: np.ndarray, rows: slice, indices: np.nd
     of valid BRDFs is a valid BRDF; mixed per cell in float32 as the BRDF values are, projected with
     :meth:`PCSpace.project_partial` (sum the results over all chunks, then ``finish_projection``).
     """
-    w = np.asarray(weights).astype(np.float32)
     out = np.empty((len(indices), 3, basis.n_components))
 
     def one_batch(start):  # a batch of mixtures at a time bounds the temporaries
-        idx, wb = indices[start : start + batch], w[start : start + batch, :, None, None]
-        mixed = values[idx[:, 0]] * wb[:, 0]
-        for j in range(1, idx.shape[1]):
-            mixed += values[idx[:, j]] * wb[:, j]
+        mixed = mixed_brdfs(values, indices[start : start + batch], weights[start : start + batch], batch)
         out[start : start + batch] = basis.project_partial(mixed, rows, overwrite=True)
 
     # Batches write disjoint rows of ``out``: the same result whichever thread runs which.
@@ -324,8 +320,8 @@ def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.n
 def mixed_brdfs(values: np.ndarray, indices: np.ndarray, weights: np.ndarray, batch: int = 20) -> np.ndarray:
     """The mixed BRDFs (m, N, 3) of ``weights`` (m, k) of ``values[indices]`` (values (n, N, 3) in 1/sr).
 
-    Mixed in float32 as :func:`mixture_sums` mixes them before projecting, for the few thousand
-    cells the predictor reads.
+    Mixed in float32, as the BRDF values are: :func:`mixture_sums` mixes each batch it projects
+    with it, and the built-in space the few thousand cells its predictor reads.
     """
     w = np.asarray(weights).astype(np.float32)[:, :, None, None]
     mixed = np.empty((len(indices), *values.shape[1:]), dtype=np.result_type(values, w))
