@@ -182,7 +182,7 @@ not rated by people. Built once on first use (under a minute), then cached"""
             job.report("loading the built-in space" if path.is_file()
                        else "building the built-in space (under a minute, only once)")
             # workers=1: no process is forked from Blender's (its threads could hold locks the child needs).
-            space = load_or_build_default(path.parent, log=job.log, workers=1)
+            space = load_or_build_default(path.parent, log=job.log, workers=1, progress=job.progress)
             job.report("preparing the baker")
             return session.add(space, path)
 
@@ -244,11 +244,8 @@ first, with Preferences > System > Network > Allow Online Access on, unless it i
 
                 found = data.resolve_data_dir(DATASETS, allow_download=True, cache_dir=session.user_dir("upstream"),
                                               progress=progress, cancel=job.cancel)
-            def built(fraction, message):
-                job.report(message, fraction)  # the panel's progress bar
-                job.check()  # stops the build when cancelled
-
-            space = build_human_space(found, log=job.log, progress=built, workers=1)  # job.log stops it too
+            # job.progress: the panel's progress bar, and it stops the build when cancelled.
+            space = build_human_space(found, log=job.log, progress=job.progress, workers=1)
             job.report("saving the space")
             space.save(path)
             return session.add(space, path)

@@ -406,6 +406,12 @@ class Job:
         if self.cancel.is_set():
             raise JobCancelled(f"{self.label}: cancelled")
 
+    def progress(self, fraction: float, message: str) -> None:
+        """:meth:`report` and :meth:`check`: the ``progress`` callback for core builders, which call it
+        for every chunk of cells, so a cancelled build stops within a fraction of a second."""
+        self.report(message, fraction)
+        self.check()
+
     @property
     def running(self) -> bool:
         """Whether the work is still running in its thread."""

@@ -219,3 +219,23 @@ def test_chunked_projection_and_extension_match_full_projections(small_library):
     # float32 sums over ~21,000 cells in both, grouped differently: 1e-5 of the largest coefficient.
     np.testing.assert_allclose(coefficients, reference, atol=1e-5 * np.abs(reference).max())
     assert np.all(weights >= 0) and np.allclose(weights.sum(axis=1), 1.0)
+
+
+def test_a_raising_progress_callback_stops_the_build_within_its_first_chunks():
+    # The add-on passes a progress callback that raises when its job is cancelled: the built-in space's
+    # build must call it for every chunk of cells, in order, and stop there, not after minutes of work.
+    from core.space.build import build_default_space
+
+    class Cancelled(Exception):
+        pass
+
+    fractions = []
+
+    def progress(fraction, message):
+        fractions.append(fraction)
+        if len(fractions) == 3:
+            raise Cancelled(message)
+
+    with pytest.raises(Cancelled, match="evaluated 100 BRDFs at"):
+        build_default_space(log=lambda message: None, workers=1, progress=progress)
+    assert fractions == sorted(fractions) and 0.0 < fractions[-1] < 0.1

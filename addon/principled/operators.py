@@ -61,7 +61,8 @@ def _build_in_background(material_name: str, node_name: str, path: Path) -> None
             job.report("loading the built-in space" if builtin.is_file()
                        else "building the built-in space (under a minute, only once)")
             # workers=1: no process is forked from Blender's (its threads could hold locks the child needs).
-            loaded = session.add(load_or_build_default(builtin.parent, log=job.log, workers=1), builtin)
+            loaded = session.add(load_or_build_default(builtin.parent, log=job.log, workers=1,
+                                                       progress=job.progress), builtin)
         job.report("fitting the Principled BSDF to the space's library")
         result = build_from_space(loaded.space, log=job.log)
         result.save(path)

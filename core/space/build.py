@@ -192,7 +192,8 @@ DEFAULT_SEED = 2016
 MIXTURE_STRIDE = 8
 
 
-def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int | None = None) -> ControlSpace:
+def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int | None = None,
+                        progress: Progress | None = None) -> ControlSpace:
     """The embedded default: works offline from the committed code and predictor coefficients alone.
 
     Basis of the procedural analytic library (:mod:`core.brdf.library`); attribute scores PREDICTED
@@ -202,12 +203,15 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
     a given seed on a given machine. ``workers``: processes for the library's coat tables
     (:func:`.library.tabulate_coats`) and the functionals' cross-validation (None: one per core, 1:
     none forked, as inside Blender); the same space whatever their number (bit for bit in the builds
-    measured; another process's BLAS sums may round differently, by ~1e-15).
+    measured; another process's BLAS sums may round differently, by ~1e-15). ``progress(fraction,
+    message)``, when given, is called for every chunk of cells (fraction from 0 to 1), as by
+    :func:`build_human_space`: a progress bar, and a place to stop a cancelled build by raising.
     """
     from ..brdf.library import evaluate_at_cells, procedural_library, tabulate_coats
     from ..perception.predictor import load_default
 
     started = time.perf_counter()
+    report = progress or (lambda fraction, message: None)
     materials = procedural_library(seed)
     names = [m.name for m in materials]
     log(f"tabulating {len(materials)} analytic materials")
@@ -223,7 +227,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
         # Pass 2 needs the centred blocks (the components) and every MIXTURE_STRIDE-th cell's values
         # (the mixtures): kept instead of the values, 1.125 times their size, with no second mapping.
         basis = fit_streamed(source, fit, names, {"source": f"procedural analytic library (seed {seed})",
-                                                  "n_materials": len(names)},
+                                                  "n_materials": len(names)}, report, share=(0.05, 0.75),
                              keep=lambda values, centred: (centred, values[:, ::MIXTURE_STRIDE]))
         x = coordinates(basis.to_lab(basis.training_coefficients_))
         hull = Hull(x)
@@ -246,6 +250,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
                 rows = fit.chunks[i]
                 sparse = slice(rows.start, rows.stop, MIXTURE_STRIDE)
                 sums += MIXTURE_STRIDE * mixture_sums(basis, sparse_values, sparse, indices, weights, pool=pool)
+                report(0.75 + 0.15 * (i + 1) / len(fit.chunks), "projecting the mixtures")
         scores, points = scoring.result(), range_points.result()
     mixed_x = coordinates(basis.to_lab(basis.finish_projection(sums)))
     # The functionals learn the predictor's linear score (the logit of the predicted score), not the
@@ -261,6 +266,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
     # the predictor scores the gaps from their own BRDFs (benchmarks/bench_uniformity.py).
     log(f"fitting 14 RBF functionals on the predicted scores' logits of {len(names)} materials and "
         f"{len(indices)} mixtures")
+    report(0.92, "fitting 14 RBF functionals")
     # A few hundred points: BLAS threads only add overhead to the fits' small least-squares problems,
     # and on a busy machine they spun (the fit took 6.6 s instead of 1.2 s). The cross-validation's folds
     # go to ``workers`` forked processes (the pass's threads have ended): 0.6 s instead of 1.1 s, the
@@ -282,6 +288,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
     }
     # No timings in the provenance: the artefact must be reproducible bit for bit.
     log(f"built in {time.perf_counter() - started:.1f} s")
+    report(1.0, "built")
     return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
 
 
@@ -351,9 +358,10 @@ def default_space_path(folder: str | Path) -> Path:
     return Path(folder) / f"default-space-{__version__}-{DEFAULT_SEED}-{digest}.npz"
 
 
-def load_or_build_default(folder: str | Path, log: Log = print, workers: int | None = None) -> ControlSpace:
+def load_or_build_default(folder: str | Path, log: Log = print, workers: int | None = None,
+                          progress: Progress | None = None) -> ControlSpace:
     """The default space from the cache in ``folder``, built (under a minute of CPU) and cached when missing
-    (``workers`` as for :func:`build_default_space`)."""
+    (``workers`` and ``progress`` as for :func:`build_default_space`)."""
     from ..artifact import ArtifactError
 
     path = default_space_path(folder)
@@ -362,6 +370,6 @@ def load_or_build_default(folder: str | Path, log: Log = print, workers: int | N
             return ControlSpace.load(path)
         except ArtifactError as exc:
             log(f"rebuilding the default space: {exc}")
-    space = build_default_space(log=log, workers=workers)
+    space = build_default_space(log=log, workers=workers, progress=progress)
     space.save(path)
     return space
