@@ -10,6 +10,7 @@ from core.cli import main
 from core.space.control import ControlSpace, coordinates
 from core.edit.state import edit
 from core.perception.ratings import ATTRIBUTES
+from conftest import even_path_share
 
 
 def test_built_from_committed_code_and_labelled_predicted(default_space):
@@ -111,6 +112,15 @@ def test_the_fig1_demo_path_moves_in_even_steps(default_space):
     xs = coordinates(np.stack([lab] + [o.lab for o in outcomes]))
     steps = np.linalg.norm(np.diff(xs, axis=0), axis=1)
     assert outcomes[-1].reached and steps.max() <= 2.0 * np.median(steps)
+
+
+def test_most_slider_paths_move_in_even_steps(default_space):
+    # Issue 13: every 20th library material, every attribute, from its value to 0.9 and to 0.1 in 8 equal
+    # slider steps solved from the start; the share of paths whose largest coordinate step is at most
+    # twice the median (benchmarks/bench_uniformity.py, whose --every 20 this is). The functionals of
+    # normalised activations gave 76% here (75% over every 2nd material), the plain ones 88% (87%).
+    paths, even = even_path_share(default_space, every=20)
+    assert paths > 100 and even >= 0.8
 
 
 def test_functionals_are_trained_on_the_library_and_its_mixtures(default_space):

@@ -19,6 +19,7 @@ from sklearn.model_selection import KFold, cross_val_score
 
 from core.perception.functionals import (
     DEFAULT_N_CENTERS,
+    SLIDER_RECIPE,
     AttributeFunctionals,
     RBFFunctional,
     StackedFunctionals,
@@ -294,6 +295,41 @@ def test_nested_cv_with_one_setting_equals_plain_cv(data):
     _, plain = cv_mse_grid(X, Y, betas=(1.0,), ridges=(0.03,), n_centers=10, cv=5, random_state=2)
     nested = nested_cv_mse(X, Y, betas=(1.0,), ridges=(0.03,), n_centers=10, cv=5, random_state=2)
     assert nested.shape == (2,) and np.allclose(nested, plain[0, 0, 0], rtol=1e-10)
+
+
+def test_one_standard_error_rule_takes_the_simplest_setting_the_folds_cannot_tell_from_the_best():
+    from core.perception.functionals import _best
+
+    grid = {"n_centers": np.array([10, 20]), "beta": np.array([0.5, 1.0, 2.0]), "ridge": np.array([0.01, 0.1])}
+    mse = np.full((2, 3, 2), 2.0)
+    mse[1, 2, 0] = 1.0  # the least: most centres, narrowest kernels, least ridge
+    per_fold = mse[None] + np.array([-0.2, -0.1, 0.0, 0.1, 0.2])[:, None, None, None]  # SE 0.158 / sqrt(5) = 0.071
+    assert _best(grid, mse)["cv_mse"] == 1.0
+    assert _best(grid, mse, per_fold) == _best(grid, mse)  # nothing else within one SE
+    mse[1, 0, 1] = 1.06  # within: wider kernels, more ridge, the same centres
+    mse[0, 1, 0] = 1.05  # within: fewer centres -- the simplest, scanned first
+    mse[0, 0, 1] = 1.08  # not within (1.08 > 1.071): the simplest of all, but too far
+    assert _best(grid, mse, per_fold) == {"n_centers": 10, "beta": 1.0, "ridge": 0.01, "cv_mse": 1.05}
+
+
+def test_attribute_functionals_by_the_sliders_recipe(data):
+    # Plain Gaussians, each setting within one standard error of the least CV MSE of its grid.
+    X, y = data
+    Y = np.stack([y, 0.5 + 0.3 * np.sin(2.0 * X[:, 1])], axis=1)
+    grids = {"n_centers": (8, 12), "betas": (0.3, 1.0, 3.0), "ridges": (0.01, 0.1, 1.0), "cv": 4}
+    model = AttributeFunctionals(**grids, **SLIDER_RECIPE).fit(X, Y, ["glossy", "metallic"])
+    grid, mse, per_fold = cv_mse_grid(X, Y, grids["betas"], grids["ridges"], grids["n_centers"], 4, 0,
+                                      normalize=False, fold_mse=True)
+    assert per_fold.shape == (4,) + mse.shape
+    np.testing.assert_allclose(per_fold.mean(axis=0), mse, rtol=1e-2)  # folds of 75 points each
+    for k, network in enumerate(model.models_):
+        assert not network.normalize
+        least = np.unravel_index(np.argmin(mse[..., k]), mse.shape[:3])
+        se = np.std(per_fold[(slice(None), *least, k)], ddof=1) / 2.0
+        assert mse[..., k].min() <= model.cv_mse_[k] <= mse[..., k].min() + se
+    assert AttributeFunctionals.from_arrays(model.to_arrays()).normalize is False  # compare-paper's nested CV reads it
+    with pytest.raises(ValueError, match="rule must be one of"):
+        AttributeFunctionals(rule="best").fit(X, Y, ["glossy", "metallic"])
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from core.upstream.published import load_published_L
 from core.perception.ratings import ATTRIBUTES, mos_from_surveys
 from core.space.build import build_human_space, stimulus_positions
 from core.upstream.layout import Upstream
+from conftest import even_path_share
 
 pytestmark = pytest.mark.upstream
 
@@ -36,13 +37,23 @@ def test_space_is_labelled_human_and_complete(space):
 
 def test_cross_validated_error_meets_the_bar(space, upstream_dir):
     # The CV MSE of the chosen settings, and the honest nested estimate of the whole recipe.
-    assert np.all(space.functionals.cv_mse_ <= 0.03) and space.functionals.cv_mse_.mean() <= 0.018
+    # The one-standard-error rule (SLIDER_RECIPE) gives up to one standard error of CV MSE for smoother
+    # functionals: a mean of 0.0183 against 0.0174 at the least CV MSE (the paper's Table 1: 0.0162).
+    assert np.all(space.functionals.cv_mse_ <= 0.03) and space.functionals.cv_mse_.mean() <= 0.019
     mos = mos_from_surveys(Upstream(upstream_dir).surveys_dir).subset(attributes=ATTRIBUTES)
     positions, residual = stimulus_positions(space.basis, mos.stimuli, load_published_L(Upstream(upstream_dir).serrano_dir))
     assert np.all(residual[:3] < 3.0), residual  # L units; PC4/PC5 agree less (see README)
     f = space.functionals
-    nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers)
+    nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers,
+                           normalize=f.normalize)
     assert np.all(nested <= 0.03) and nested.mean() <= 0.0185, nested
+
+
+def test_most_slider_paths_move_in_even_steps(space):
+    # Issue 13 on the human-rated space (see the same test of the built-in space): every 40th material.
+    # The functionals of normalised activations gave 66% here (63% over every 2nd material), now 85%.
+    paths, even = even_path_share(space, every=40)
+    assert paths > 200 and even >= 0.8
 
 
 def test_round_trip(space, tmp_path):

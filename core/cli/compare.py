@@ -35,7 +35,8 @@ def cmd_compare_paper(args) -> int:
     print("fitting nested 5-fold cross-validation (hyperparameters chosen inside each outer fold) ...",
           file=sys.stderr, flush=True)
     f = space.functionals
-    nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers)
+    nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers,
+                           normalize=f.normalize)
     print(f"\n{'attribute':<10} {'CV MSE':>8} {'nested':>8} {'Table 1':>8}")
     for attribute, cv, nest in zip(ATTRIBUTES, f.cv_mse_, nested):
         print(f"{attribute:<10} {cv:8.4f} {nest:8.4f} {TABLE1_MSE[attribute]:8.4f}")

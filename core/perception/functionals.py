@@ -39,6 +39,8 @@ __all__ = [
     "DEFAULT_RIDGES",
     "AttributeFunctionals",
     "RBFFunctional",
+    "SELECTION_RULES",
+    "SLIDER_RECIPE",
     "StackedFunctionals",
     "cv_mse_grid",
     "nested_cv_mse",
@@ -57,6 +59,15 @@ DEFAULT_RIDGES = (1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0)
 # Numbers of centres searched by AttributeFunctionals. The paper's 10 left the mean CV MSE of the
 # published data at 0.0183; 15-30 gave 0.0175-0.0178 (nested CV), more did not help.
 DEFAULT_N_CENTERS = (10, 15, 20, 30)
+
+# How the control-space builds fit their functionals. Plain Gaussians instead of the authors' normalised
+# activations: a normalised network is flat near each centre, where one Gaussian outweighs the rest,
+# and k-means puts centres where the materials are, so a slider leaving a library material first moved
+# far for little change, then little for much. The one-standard-error rule then takes the smoothest
+# setting the folds cannot tell from the best. On the built-in space (benchmarks/bench_uniformity.py
+# --every 2) the paths whose largest step is at most twice the median went from 75% to 87%, on the
+# human-rated one from 63% to 84%; the CV MSE went from 0.0521 to 0.0518 and from 0.0174 to 0.0183.
+SLIDER_RECIPE = {"normalize": False, "rule": "one_se"}
 
 _KMEANS_N_INIT = 10  # fixed (not "auto") so results do not change with the scikit-learn version
 _CHUNK = 1024  # points per block of StackedFunctionals.evaluate: 5 x 14 x 30 doubles each, a 17 MB temporary
@@ -422,7 +433,7 @@ def _grid(values, name: str, positive: bool, integer: bool = False) -> np.ndarra
 
 def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[float] = DEFAULT_RIDGES,
                 n_centers: int | Sequence[int] = 10, cv: int = 5, random_state=0, normalize: bool = True,
-                bias: bool = True, n_jobs: int | None = None) -> tuple[dict, np.ndarray]:
+                bias: bool = True, n_jobs: int | None = None, fold_mse: bool = False):
     """K-fold cross-validated MSE of every (n_centers, beta, ridge) for every column of ``Y``.
 
     ``X`` (n, d) inputs, ``Y`` (n, m) scores (a 1-D ``y`` is one column). Folds come from
@@ -431,7 +442,9 @@ def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[f
     pools all held-out residuals (each point is held out once), in squared score units.
 
     Returns ``(grid, mse)``: ``grid`` maps ``"n_centers"``, ``"beta"``, ``"ridge"`` to the sorted,
-    de-duplicated grid values; ``mse`` has shape (len(n_centers), len(beta), len(ridge), m).
+    de-duplicated grid values; ``mse`` has shape (len(n_centers), len(beta), len(ridge), m). With
+    ``fold_mse``, ``(grid, mse, per_fold)``: ``per_fold`` (cv, ...) is each fold's own MSE, whose spread
+    gives the standard error of the one-standard-error rule (:func:`_best`).
 
     ``n_jobs``: the folds in that many forked processes (scikit-learn's convention, None is 1 and -1 one
     per CPU core, plus the builds' 0, also one per core; :func:`core.forked.forked_map`), summed in
@@ -452,6 +465,8 @@ def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[f
     sse = np.zeros((grid["n_centers"].size, grid["beta"].size, grid["ridge"].size, Y.shape[1]))
     for k in range(len(folds)):  # in fold order: the same sums whichever process computed which fold
         sse += per_fold[k]
+    if fold_mse:
+        return grid, sse / X.shape[0], np.stack([per_fold[k] / len(folds[k][1]) for k in range(len(folds))])
     return grid, sse / X.shape[0]
 
 
@@ -475,14 +490,34 @@ def _fold_sse(k: int) -> tuple[int, np.ndarray]:
     return k, sse
 
 
-def _best(grid: dict, mse: np.ndarray) -> dict:
-    """The grid point of least CV MSE (mse of shape (n_c, n_beta, n_ridge)).
+#: How a grid point is chosen: the least CV MSE, or the simplest within one standard error of it.
+SELECTION_RULES = ("min", "one_se")
+
+
+def _rule(rule: str) -> str:
+    if rule not in SELECTION_RULES:
+        raise ValueError(f"rule must be one of {SELECTION_RULES}; got {rule!r}")
+    return rule
+
+
+def _best(grid: dict, mse: np.ndarray, per_fold: np.ndarray | None = None) -> dict:
+    """The grid point of least CV MSE (mse of shape (n_c, n_beta, n_ridge)), or by the one-standard-error rule.
 
     Exact ties go to the simplest model -- fewer centres, then smaller beta (wider kernels), then
     larger ridge -- by scanning in that order, since np.argmin returns the first minimum.
+
+    ``per_fold`` (cv, n_c, n_beta, n_ridge), each fold's MSE: choose instead the simplest model, in
+    the same order, whose CV MSE is within one standard error of the least (the standard error of
+    the least one's fold MSEs; Hastie, Tibshirani and Friedman, *The Elements of Statistical
+    Learning*, Sec. 7.10): as accurate as the folds can tell apart, and smoother. ``cv_mse`` is the
+    chosen point's.
     """
     flipped = mse[:, :, ::-1]
     a, i, j = np.unravel_index(np.argmin(flipped), flipped.shape)
+    if per_fold is not None:
+        folds = per_fold[:, a, i, mse.shape[2] - 1 - j]
+        within = flipped <= flipped[a, i, j] + np.std(folds, ddof=1) / np.sqrt(len(folds))
+        a, i, j = np.unravel_index(np.argmax(within), within.shape)  # the first within, in the scan order
     j = mse.shape[2] - 1 - j
     return {"n_centers": int(grid["n_centers"][a]), "beta": float(grid["beta"][i]),
             "ridge": float(grid["ridge"][j]), "cv_mse": float(mse[a, i, j])}
@@ -510,23 +545,25 @@ def select_hyperparameters(X, y, betas: Sequence[float] = DEFAULT_BETAS, ridges:
 
 def nested_cv_mse(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[float] = DEFAULT_RIDGES,
                   n_centers: int | Sequence[int] = 10, cv: int = 5, inner_cv: int = 5,
-                  random_state=0) -> np.ndarray:
+                  random_state=0, normalize: bool = True, rule: str = "min") -> np.ndarray:
     """Honest MSE (m,) of the whole recipe "choose the setting per attribute by CV, then fit", by nested CV.
 
     The outer ``cv`` folds hold out points that the inner ``inner_cv``-fold search never sees; the
-    setting it picks is refitted on the whole outer training fold and scored on the held-out part.
-    ``X`` (n, d), ``Y`` (n, m) or (n,); squared score units.
+    setting it picks (by ``rule``, as :class:`AttributeFunctionals` does, with activations ``normalize``d
+    or not) is refitted on the whole outer training fold and scored on the held-out part. ``X`` (n, d),
+    ``Y`` (n, m) or (n,); squared score units.
     """
     X = _check_X(X)
     Y = np.asarray(Y, dtype=np.float64)
     Y = _check_Y(Y[:, None] if Y.ndim == 1 else Y, X.shape[0])
     sse = np.zeros(Y.shape[1])
     for train, test in _folds(X.shape[0], cv, random_state):
-        grid, inner = cv_mse_grid(X[train], Y[train], betas, ridges, n_centers, inner_cv, random_state)
+        grid, inner, per_fold = cv_mse_grid(X[train], Y[train], betas, ridges, n_centers, inner_cv, random_state,
+                                            normalize=normalize, fold_mse=True)
         for k in range(Y.shape[1]):
-            params = _best(grid, inner[..., k])
+            params = _best(grid, inner[..., k], per_fold[..., k] if _rule(rule) == "one_se" else None)
             params.pop("cv_mse")
-            model = RBFFunctional(**params, random_state=random_state).fit(X[train], Y[train, k])
+            model = RBFFunctional(**params, random_state=random_state, normalize=normalize).fit(X[train], Y[train, k])
             sse[k] += np.sum((model.predict(X[test]) - Y[test, k]) ** 2)
     return sse / X.shape[0]
 
@@ -539,7 +576,10 @@ class AttributeFunctionals:
     """One :class:`RBFFunctional` per perceptual attribute, in a fixed order.
 
     ``fit`` chooses ``n_centers``, ``beta`` and ``ridge`` per attribute by K-fold CV over the given
-    grids (pass single values to fix them) and refits each functional on all the data.
+    grids (pass single values to fix them), by the least CV MSE (``rule="min"``) or the one-standard-
+    error rule (``"one_se"``, see :func:`_best`), and refits each functional on all the data.
+    ``normalize``: the activations of every functional (the authors' normalised ones by default; the
+    control-space builds use :data:`SLIDER_RECIPE`).
 
     Learned: ``attributes_`` (names), ``models_`` (RBFFunctional per attribute), ``cv_mse_`` (n_attr,)
     the CV MSE of each chosen setting (optimistic when a grid has more than one point; see
@@ -549,13 +589,15 @@ class AttributeFunctionals:
 
     def __init__(self, n_centers: int | Sequence[int] = DEFAULT_N_CENTERS, betas: Sequence[float] = DEFAULT_BETAS,
                  ridges: Sequence[float] = DEFAULT_RIDGES, cv: int = 5, random_state: int = 0,
-                 n_jobs: int | None = None):
+                 n_jobs: int | None = None, normalize: bool = True, rule: str = "min"):
         self.n_centers = n_centers
         self.betas = betas
         self.ridges = ridges
         self.cv = cv
         self.random_state = random_state
         self.n_jobs = n_jobs  # cross-validation folds in forked processes (see cv_mse_grid); the same result
+        self.normalize = normalize  # every functional's activations (RBFFunctional's parameter)
+        self.rule = rule  # how each functional's grid point is chosen (SELECTION_RULES, see _best)
 
     def fit(self, X, Y, attributes: Sequence[str]) -> AttributeFunctionals:
         """Fit one functional per column of ``Y`` (n, n_attr), scores in [0, 1], on inputs ``X`` (n, d); return self."""
@@ -564,14 +606,15 @@ class AttributeFunctionals:
         attributes = tuple(str(a) for a in attributes)
         if len(attributes) != Y.shape[1] or len(set(attributes)) != len(attributes):
             raise ValueError(f"attributes must be {Y.shape[1]} distinct names, one per column of Y; got {attributes}")
-        grid, mse = cv_mse_grid(X, Y, self.betas, self.ridges, self.n_centers, self.cv, self.random_state,
-                                n_jobs=self.n_jobs)
+        one_se = _rule(self.rule) == "one_se"
+        grid, mse, per_fold = cv_mse_grid(X, Y, self.betas, self.ridges, self.n_centers, self.cv, self.random_state,
+                                          normalize=self.normalize, n_jobs=self.n_jobs, fold_mse=True)
         centers = {}  # k-means on all of X, once per number of centres (it does not depend on Y)
         self.models_, cv_mse = [], []
         for k in range(Y.shape[1]):
-            params = _best(grid, mse[..., k])
+            params = _best(grid, mse[..., k], per_fold[..., k] if one_se else None)
             cv_mse.append(params.pop("cv_mse"))
-            model = RBFFunctional(**params, random_state=self.random_state)
+            model = RBFFunctional(**params, random_state=self.random_state, normalize=self.normalize)
             if model.n_centers not in centers:
                 centers[model.n_centers] = _kmeans_centers(X, model.n_centers, self.random_state)
             self.models_.append(model._fit_with_centers(X, Y[:, k], centers[model.n_centers]))
@@ -675,6 +718,7 @@ class AttributeFunctionals:
             "normalize": arrays["normalize"][k], "bias": arrays["bias"][k], "random_state": obj.random_state,
             "centers": centers[k, : n_centers[k]], "weights": weights[k, : n_centers[k]],
             "intercept": arrays["intercept"][k]}) for k in range(n)]
+        obj.normalize = all(model.normalize for model in obj.models_)
         obj.attributes_ = attributes
         obj.cv_mse_ = np.asarray(arrays["cv_mse"], dtype=np.float64)
         obj.n_features_in_ = obj.models_[0].n_features_in_

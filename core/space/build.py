@@ -20,7 +20,7 @@ import numpy as np
 from ..forked import forked_call
 from .basis import NbrdfCells, StreamedValues, fit_streamed, one_blas_thread
 from .control import ControlSpace, coordinates, hull_range, hull_range_points
-from ..perception.functionals import AttributeFunctionals
+from ..perception.functionals import SLIDER_RECIPE, AttributeFunctionals
 from .hull import Hull, convex_combination_of_nearest, gibbs_sample
 from .pca import PCSpace, StreamedFit, basis_cells, cell_chunks
 from ..upstream.layout import Upstream
@@ -148,7 +148,7 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         # a core idle while it computes each chunk's components. In a forked process where allowed
         # (the pass's threads only wait for work now): on a thread, its many small steps and the
         # pass's contended for the GIL.
-        fit_functionals = AttributeFunctionals(random_state=0).fit
+        fit_functionals = AttributeFunctionals(random_state=0, **SLIDER_RECIPE).fit
         fitting = (beside.submit(fit_functionals, positions, mos.scores, ATTRIBUTES) if workers == 1 else
                    forked_call(fit_functionals, positions, mos.scores, ATTRIBUTES))
         # Pass 2: the components and the projections of all mixtures, chunk by chunk.
@@ -272,7 +272,8 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
     # go to ``workers`` forked processes (the pass's threads have ended): 0.6 s instead of 1.1 s, the
     # same numbers.
     with one_blas_thread():
-        functionals = AttributeFunctionals(random_state=0, n_jobs=-1 if workers is None else workers).fit(
+        functionals = AttributeFunctionals(random_state=0, n_jobs=-1 if workers is None else workers,
+                                           **SLIDER_RECIPE).fit(
             np.vstack([x, mixed_x]), scores, ATTRIBUTES)
         functionals.set_range(*hull_range(functionals, hull, points=points))
     provenance = {
