@@ -20,7 +20,6 @@ Everything but step 3 is plain numpy/matplotlib; only :func:`render_steps` touch
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -43,7 +42,7 @@ from ..core.bake.lobes import CoefficientBaker
 from ..core.space.control import ControlSpace, coordinates
 from ..core.edit.state import EditState
 from ..core.render.imagediff import exposure_scale, linear_to_srgb
-from ..core.space.build import build_human_space, load_or_build_default
+from ..core.space.build import build_human_space, code_digest, load_or_build_default
 from . import nodes, render_scene
 
 KIND = "perceptual-materials/fig1-demo"
@@ -65,9 +64,9 @@ def _log(message: str) -> None:
 
 
 def _human_cache_path(cache_dir: Path) -> Path:
-    """Cache file of the human-rated space: named by the code version and the upstream data manifest."""
-    digest = hashlib.sha256(core_data.MANIFEST_PATH.read_bytes()).hexdigest()[:12]
-    return cache_dir / f"human-space-{core_version}-{digest}.npz"
+    """Cache file of the human-rated space: named by the core's code and the upstream data manifest, so
+    that a changed build (say, of its functionals) is never read from an old cache."""
+    return cache_dir / f"human-space-{core_version}-{code_digest(core_data.MANIFEST_PATH.read_bytes())}.npz"
 
 
 def open_space(space: str | os.PathLike | None, cache_dir: Path, log: Log = _log) -> tuple[ControlSpace, dict]:

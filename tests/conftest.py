@@ -129,29 +129,14 @@ def default_space():
 
 
 def even_path_share(space, every: int) -> tuple[int, float]:
-    """(paths, share of them in even steps) over every ``every``-th library material of ``space``.
+    """(paths, share of them in even steps) over every ``every``-th library material of ``space``: issue 13's
+    measure, as ``benchmarks/bench_uniformity.py --every`` takes it (every attribute's slider from the
+    material's value to 0.9 and to 0.1 in 8 equal steps, each solved from the start; even when the
+    largest coordinate step is at most twice the median; paths shorter than 0.05 skipped)."""
+    from benchmarks.bench_uniformity import coordinate_steps
 
-    Issue 13's measure (benchmarks/bench_uniformity.py, whose ``--every`` this is): every attribute's
-    slider from the material's value to 0.9 and to 0.1 in 8 equal steps, each solved from the start; a
-    path is even when its largest coordinate step is at most twice the median. Paths shorter than
-    0.05 are skipped, as there.
-    """
-    import numpy as np
-    from core.edit.state import slider_path
-    from core.space.control import coordinates
-
-    even = []
-    for i in range(0, len(space.library_names), every):
-        lab = space.basis.to_lab(space.library_coefficients[i])
-        values = np.clip(space.attribute_values(coordinates(lab)), 0.0, 1.0)
-        for k, attribute in enumerate(space.attributes):
-            for end in (0.9, 0.1):
-                if abs(end - values[k]) >= 0.05:
-                    outcomes = slider_path(space, lab, attribute, np.linspace(values[k], end, 9)[1:])
-                    steps = np.linalg.norm(np.diff(coordinates(np.stack([lab] + [o.lab for o in outcomes])), axis=0),
-                                           axis=1)
-                    even.append(steps.max() <= 2.0 * np.median(steps))
-    return len(even), float(np.mean(even))
+    ratios = [p["ratio"] for p in coordinate_steps(space, 8, False, None, lambda _: None, every) if "ratio" in p]
+    return len(ratios), sum(r <= 2.0 for r in ratios) / len(ratios)
 
 
 def make_custom_space(base, names=("warm", "wet", "dusty")):

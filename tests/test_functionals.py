@@ -300,16 +300,18 @@ def test_nested_cv_with_one_setting_equals_plain_cv(data):
 def test_one_standard_error_rule_takes_the_simplest_setting_the_folds_cannot_tell_from_the_best():
     from core.perception.functionals import _best
 
-    grid = {"n_centers": np.array([10, 20]), "beta": np.array([0.5, 1.0, 2.0]), "ridge": np.array([0.01, 0.1])}
-    mse = np.full((2, 3, 2), 2.0)
+    grid = {"n_centers": np.array([10, 20]), "beta": np.array([0.5, 1.0, 2.0]), "ridge": np.array([0.01, 0.1, 1.0])}
+    mse = np.full((2, 3, 3), 2.0)
     mse[1, 2, 0] = 1.0  # the least: most centres, narrowest kernels, least ridge
-    per_fold = mse[None] + np.array([-0.2, -0.1, 0.0, 0.1, 0.2])[:, None, None, None]  # SE 0.158 / sqrt(5) = 0.071
+    spread = np.full(mse.shape, 1.0)
+    spread[1, 2, 0] = 0.1  # its folds agree: a standard error of 0.1 sqrt(2.5 / 5) = 0.0707
+    per_fold = mse[None] + np.array([-2.0, -1.0, 0.0, 1.0, 2.0])[:, None, None, None] * spread[None]
     assert _best(grid, mse)["cv_mse"] == 1.0
-    assert _best(grid, mse, per_fold) == _best(grid, mse)  # nothing else within one SE
-    mse[1, 0, 1] = 1.06  # within: wider kernels, more ridge, the same centres
-    mse[0, 1, 0] = 1.05  # within: fewer centres -- the simplest, scanned first
-    mse[0, 0, 1] = 1.08  # not within (1.08 > 1.071): the simplest of all, but too far
-    assert _best(grid, mse, per_fold) == {"n_centers": 10, "beta": 1.0, "ridge": 0.01, "cv_mse": 1.05}
+    assert _best(grid, mse, per_fold) == _best(grid, mse)  # nothing else within one standard error
+    mse[0, 1, 0] = 1.05  # within, with fewer centres and wider kernels
+    mse[0, 1, 2] = 1.06  # within too, and simpler still: the same but the largest ridge
+    mse[0, 0, 2] = 1.08  # the simplest of all, but not within (1.08 > 1.0707)
+    assert _best(grid, mse, per_fold) == {"n_centers": 10, "beta": 1.0, "ridge": 1.0, "cv_mse": 1.06}
 
 
 def test_attribute_functionals_by_the_sliders_recipe(data):
@@ -322,11 +324,16 @@ def test_attribute_functionals_by_the_sliders_recipe(data):
                                       normalize=False, fold_mse=True)
     assert per_fold.shape == (4,) + mse.shape
     np.testing.assert_allclose(per_fold.mean(axis=0), mse, rtol=1e-2)  # folds of 75 points each
+    from core.perception.functionals import _best
+
     for k, network in enumerate(model.models_):
-        assert not network.normalize
+        chosen = _best(grid, mse[..., k], per_fold[..., k])
+        assert not network.normalize and model.cv_mse_[k] == chosen.pop("cv_mse")
+        assert {p: network.get_params()[p] for p in chosen} == chosen
         least = np.unravel_index(np.argmin(mse[..., k]), mse.shape[:3])
         se = np.std(per_fold[(slice(None), *least, k)], ddof=1) / 2.0
         assert mse[..., k].min() <= model.cv_mse_[k] <= mse[..., k].min() + se
+    assert np.any(model.cv_mse_ > mse.min(axis=(0, 1, 2)))  # the rule chose otherwise than the least somewhere
     assert AttributeFunctionals.from_arrays(model.to_arrays()).normalize is False  # compare-paper's nested CV reads it
     with pytest.raises(ValueError, match="rule must be one of"):
         AttributeFunctionals(rule="best").fit(X, Y, ["glossy", "metallic"])

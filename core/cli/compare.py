@@ -15,7 +15,7 @@ from ..upstream.layout import SERRANO, Upstream
 def cmd_compare_paper(args) -> int:
     """``compare-paper``: MOS counts, CV MSE beside Table 1, correlations beside Fig. 8; exit code."""
     from ..space.control import ControlSpace
-    from ..perception.functionals import nested_cv_mse
+    from ..perception.functionals import PAPER_RECIPE, nested_cv_mse
     from ..upstream.published import TABLE1_MSE, fig8_agreement, load_published_L
     from ..perception.ratings import ATTRIBUTES, attribute_correlation, mos_from_surveys
     from ..space.build import stimulus_positions
@@ -35,8 +35,9 @@ def cmd_compare_paper(args) -> int:
     print("fitting nested 5-fold cross-validation (hyperparameters chosen inside each outer fold) ...",
           file=sys.stderr, flush=True)
     f = space.functionals
-    nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers,
-                           normalize=f.normalize)
+    # The recipe the space was fitted by (spaces built before their provenance named it: the authors').
+    recipe = space.provenance.get("functionals", PAPER_RECIPE)
+    nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers, **recipe)
     print(f"\n{'attribute':<10} {'CV MSE':>8} {'nested':>8} {'Table 1':>8}")
     for attribute, cv, nest in zip(ATTRIBUTES, f.cv_mse_, nested):
         print(f"{attribute:<10} {cv:8.4f} {nest:8.4f} {TABLE1_MSE[attribute]:8.4f}")

@@ -434,6 +434,8 @@ def _n_centers_for(n: int, cv: int = 5) -> tuple[int, ...]:
 
 def train_functionals(X, Y, attributes) -> AttributeFunctionals:
     """Attribute functionals on features ``X`` (n, F) against scores ``Y`` (n, n_attr), hyperparameters by 5-fold CV."""
+    # The authors' recipe, not the control spaces' SLIDER_RECIPE: benchmarks/bench_uniformity.py
+    # measures the evenness of PC-space sliders only, and these reproduce the paper's Sec. 7 table.
     return AttributeFunctionals(n_centers=_n_centers_for(len(X)), random_state=0).fit(X, Y, attributes)
 
 

@@ -14,6 +14,8 @@ is not penalised).
 The released networks used ``beta = 0.005`` on inputs of magnitude < 1: nearly flat kernels whose
 weights reach 4e4. Here ``beta`` and the ridge are chosen by K-fold cross-validation instead
 (:func:`select_hyperparameters`); :func:`nested_cv_mse` estimates the error of that whole recipe.
+The control spaces fit plain Gaussians, chosen by the one-standard-error rule (:data:`SLIDER_RECIPE`),
+so that their sliders move evenly.
 
 Pure numpy/scipy/scikit-learn; never imports bpy.
 """
@@ -21,6 +23,7 @@ Pure numpy/scipy/scikit-learn; never imports bpy.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 
 import numpy as np
 import scipy.linalg
@@ -40,6 +43,7 @@ __all__ = [
     "AttributeFunctionals",
     "RBFFunctional",
     "SELECTION_RULES",
+    "PAPER_RECIPE",
     "SLIDER_RECIPE",
     "StackedFunctionals",
     "cv_mse_grid",
@@ -54,7 +58,9 @@ DEFAULT_BETAS = (0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0)
 # The ridge is added to the *sum* of squared residuals (n ~ 300 points; normalised activations sum
 # to 1). The grid starts at 1e-2 on purpose: smaller ridges lowered the CV MSE of the published data
 # by < 1e-4 but let wide kernels cancel each other with weights up to 1e13 (ridge 0), the fragility
-# of the released networks. From 1e-2 up, every weight stays within a few units of the scores.
+# of the released networks. From 1e-2 up, every weight stays within a few units of the scores (the
+# plain Gaussians of SLIDER_RECIPE: at most 2.6 on the human-rated space, 8.6 on the built-in one,
+# whose logit scores span about -5 to 5).
 DEFAULT_RIDGES = (1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0)
 # Numbers of centres searched by AttributeFunctionals. The paper's 10 left the mean CV MSE of the
 # published data at 0.0183; 15-30 gave 0.0175-0.0178 (nested CV), more did not help.
@@ -64,10 +70,13 @@ DEFAULT_N_CENTERS = (10, 15, 20, 30)
 # activations: a normalised network is flat near each centre, where one Gaussian outweighs the rest,
 # and k-means puts centres where the materials are, so a slider leaving a library material first moved
 # far for little change, then little for much. The one-standard-error rule then takes the smoothest
-# setting the folds cannot tell from the best. On the built-in space (benchmarks/bench_uniformity.py
-# --every 2) the paths whose largest step is at most twice the median went from 75% to 87%, on the
-# human-rated one from 63% to 84%; the CV MSE went from 0.0521 to 0.0518 and from 0.0174 to 0.0183.
-SLIDER_RECIPE = {"normalize": False, "rule": "one_se"}
+# setting the folds cannot tell from the best (fewest centres, then widest kernels, then most ridge). On
+# the built-in space (benchmarks/bench_uniformity.py
+# --every 2; the human-rated one --every 8) the paths whose largest step is at most twice the median
+# went from 75.3% to 87.6%, on the human-rated one from 63.0% to 84.7%; the CV MSE went from 0.0521 to 0.0518 and from 0.0174 to 0.0183.
+SLIDER_RECIPE = MappingProxyType({"normalize": False, "rule": "one_se"})
+#: The authors' recipe (Sec. 5.1), which spaces whose provenance names no recipe were fitted by.
+PAPER_RECIPE = MappingProxyType({"normalize": True, "rule": "min"})
 
 _KMEANS_N_INIT = 10  # fixed (not "auto") so results do not change with the scikit-learn version
 _CHUNK = 1024  # points per block of StackedFunctionals.evaluate: 5 x 14 x 30 doubles each, a 17 MB temporary
@@ -433,7 +442,8 @@ def _grid(values, name: str, positive: bool, integer: bool = False) -> np.ndarra
 
 def cv_mse_grid(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence[float] = DEFAULT_RIDGES,
                 n_centers: int | Sequence[int] = 10, cv: int = 5, random_state=0, normalize: bool = True,
-                bias: bool = True, n_jobs: int | None = None, fold_mse: bool = False):
+                bias: bool = True, n_jobs: int | None = None,
+                fold_mse: bool = False) -> tuple[dict, np.ndarray] | tuple[dict, np.ndarray, np.ndarray]:
     """K-fold cross-validated MSE of every (n_centers, beta, ridge) for every column of ``Y``.
 
     ``X`` (n, d) inputs, ``Y`` (n, m) scores (a 1-D ``y`` is one column). Folds come from
@@ -556,12 +566,13 @@ def nested_cv_mse(X, Y, betas: Sequence[float] = DEFAULT_BETAS, ridges: Sequence
     X = _check_X(X)
     Y = np.asarray(Y, dtype=np.float64)
     Y = _check_Y(Y[:, None] if Y.ndim == 1 else Y, X.shape[0])
+    one_se = _rule(rule) == "one_se"
     sse = np.zeros(Y.shape[1])
     for train, test in _folds(X.shape[0], cv, random_state):
         grid, inner, per_fold = cv_mse_grid(X[train], Y[train], betas, ridges, n_centers, inner_cv, random_state,
                                             normalize=normalize, fold_mse=True)
         for k in range(Y.shape[1]):
-            params = _best(grid, inner[..., k], per_fold[..., k] if _rule(rule) == "one_se" else None)
+            params = _best(grid, inner[..., k], per_fold[..., k] if one_se else None)
             params.pop("cv_mse")
             model = RBFFunctional(**params, random_state=random_state, normalize=normalize).fit(X[train], Y[train, k])
             sse[k] += np.sum((model.predict(X[test]) - Y[test, k]) ** 2)
@@ -718,7 +729,9 @@ class AttributeFunctionals:
             "normalize": arrays["normalize"][k], "bias": arrays["bias"][k], "random_state": obj.random_state,
             "centers": centers[k, : n_centers[k]], "weights": weights[k, : n_centers[k]],
             "intercept": arrays["intercept"][k]}) for k in range(n)]
-        obj.normalize = all(model.normalize for model in obj.models_)
+        # What a refit would use, as far as the arrays tell: plain only if every functional is. The rule
+        # is not stored (a space's provenance names its recipe), so it is the default.
+        obj.normalize = bool(np.all(arrays["normalize"]))
         obj.attributes_ = attributes
         obj.cv_mse_ = np.asarray(arrays["cv_mse"], dtype=np.float64)
         obj.n_features_in_ = obj.models_[0].n_features_in_

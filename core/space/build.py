@@ -178,6 +178,7 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
         "positions": {"merl": "projection of the neural reconstructions",
                       "synthesized": "affine map from the published coordinates",
                       "affine_residual_rms_L": residual.round(3).tolist()},
+        "functionals": dict(SLIDER_RECIPE),  # how they were fitted (compare-paper's nested CV refits so)
         "seed": seed,
     }
     log(f"built in {time.perf_counter() - started:.1f} s")
@@ -285,6 +286,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
                                 f"them ({N_EXTENDED} of three nearest as in Sec. 3.2, {N_EXTENDED} of two at "
                                 "random), each scored by the predictor from its BRDF"},
         "families": sorted({m.family for m in materials}),
+        "functionals": dict(SLIDER_RECIPE),
         "seed": seed,
     }
     # No timings in the provenance: the artefact must be reproducible bit for bit.
@@ -345,18 +347,24 @@ def mixed_brdfs(values: np.ndarray, indices: np.ndarray, weights: np.ndarray, ba
 
 def default_space_path(folder: str | Path) -> Path:
     """Where the default space is cached in ``folder``: named by the code and predictor versions it depends on."""
-    import hashlib
-
     from .. import __version__
     from ..perception.predictor import DEFAULT_COEFFICIENTS
 
     # The cache key covers everything the space is computed from: the predictor's coefficients and the
     # core's own code, so an edited core never reuses a stale space.
-    h = hashlib.sha256(DEFAULT_COEFFICIENTS.read_bytes())
+    digest = code_digest(DEFAULT_COEFFICIENTS.read_bytes())
+    return Path(folder) / f"default-space-{__version__}-{DEFAULT_SEED}-{digest}.npz"
+
+
+def code_digest(data: bytes = b"") -> str:
+    """12 hex digits of SHA-256 over ``data`` and the source of every module of the core: a cache key
+    that changes whenever the code that builds a space does."""
+    import hashlib
+
+    h = hashlib.sha256(data)
     for source in sorted(Path(__file__).resolve().parents[1].rglob("*.py")):
         h.update(source.read_bytes())
-    digest = h.hexdigest()[:12]
-    return Path(folder) / f"default-space-{__version__}-{DEFAULT_SEED}-{digest}.npz"
+    return h.hexdigest()[:12]
 
 
 def load_or_build_default(folder: str | Path, log: Log = print, workers: int | None = None,
