@@ -53,6 +53,8 @@ def draw_spaces(layout) -> None:
         if known.kind == 'FILE':
             row.operator("appearance.forget_space_file", text="", icon='X').path = str(known.path)
         box.label(text=f"{known.state.capitalize()}: {known.path}")
+        if known.note:
+            box.label(text=known.note, icon='INFO')
     row = layout.row(align=True)
     row.operator("appearance.add_space_file", icon='FILE_FOLDER')
     layout.label(text=f"Downloading the human-rated data needs {session.ONLINE_ACCESS}", icon='INFO')

@@ -33,7 +33,7 @@ import numpy as np
 from ..core.artifact import ArtifactError
 from ..core.errors import CoreError
 from ..core.space.control import KIND as SPACE_KIND
-from ..core.space.control import ControlSpace
+from ..core.space.control import ControlSpace, outdated_functionals
 from . import guard
 
 #: The extension's package (``bl_ext.<repo>.<id>``): this module is ``<package>.addon.session``.
@@ -175,8 +175,9 @@ _MAX_HEADER_BYTES = 16 << 20
 def peek(path) -> dict:
     """Label and score kind of the space in ``path`` from its header alone (no arrays are read).
 
-    Returns ``{"label": str, "scores": "human" | "predicted" | "?", "error": str | None}``; a file
-    that is not a control space gives its reason in ``error`` instead of raising. Cheap enough to
+    Returns ``{"label": str, "scores": "human" | "predicted" | "?", "error": str | None, "outdated": bool}``
+    (``outdated``: :func:`~core.space.control.outdated_functionals`); a file that is not a control
+    space gives its reason in ``error`` instead of raising. Cheap enough to
     list spaces in the preferences: one small zip member.
     """
     path = Path(path)
@@ -199,7 +200,8 @@ def peek(path) -> dict:
         return {"label": path.name, "scores": "?", "error": f"not a readable control space ({guard.message(exc)})"}
     if header.get("kind") != SPACE_KIND:
         return {"label": path.name, "scores": "?", "error": f"holds a {header.get('kind')!r}, not a control space"}
-    return {"label": name, "scores": scores if scores in ("human", "predicted") else "?", "error": None}
+    return {"label": name, "scores": scores if scores in ("human", "predicted") else "?", "error": None,
+            "outdated": outdated_functionals(provenance)}
 
 
 def add(space: ControlSpace, path) -> LoadedSpace:
@@ -276,6 +278,7 @@ class KnownSpace:
     label: str  # the space's name
     scores: str  # "human" (rated by people), "predicted" or "?" (unreadable)
     state: str  # "loaded", "on disk", or why it cannot be used yet
+    note: str = ""  # what to know before using it (e.g. built by an earlier version), or ""
 
     @property
     def rated(self) -> str:
@@ -301,13 +304,26 @@ def _describe(kind: str, path: Path, default_label: str, default_scores: str, mi
     loaded = cached(path)
     if loaded is not None:
         name = loaded.space.provenance.get("name", loaded.space.label.partition(" (")[0])
-        return KnownSpace(kind, path, str(name), loaded.space.score_kind, "loaded")
+        return KnownSpace(kind, path, str(name), loaded.space.score_kind, "loaded",
+                          _outdated_note(kind) if outdated_functionals(loaded.space.provenance) else "")
     if not path.is_file():
         return KnownSpace(kind, path, default_label, default_scores, missing)
     info = _peek_cached(path)
     if info["error"]:
         return KnownSpace(kind, path, info["label"], info["scores"], info["error"])
-    return KnownSpace(kind, path, info["label"], info["scores"], "on disk")
+    return KnownSpace(kind, path, info["label"], info["scores"], "on disk",
+                      _outdated_note(kind) if info["outdated"] else "")
+
+
+def _outdated_note(kind: str) -> str:
+    """The note on a space fitted by an earlier version's recipe. The file is kept, not rebuilt behind the
+    artist's back, so materials edited in it stay editable; the built-in space never needs one (its file
+    is named by the code that builds it)."""
+    if kind == 'BUILTIN':
+        return ""
+    again = ("remove the file, then press Human to build it again" if kind == 'HUMAN' else
+             "build it again with `python -m core build-space` (or `build-default`)")
+    return f"Built by an earlier version, whose sliders move less evenly: {again}"
 
 
 def known_spaces() -> list[KnownSpace]:

@@ -123,6 +123,17 @@ def test_most_slider_paths_move_in_even_steps(default_space):
     assert paths > 100 and even >= 0.8
 
 
+def test_the_space_names_the_recipe_of_its_functionals(default_space):
+    from core.perception.functionals import PAPER_RECIPE, SLIDER_RECIPE
+    from core.space.control import outdated_functionals
+
+    assert default_space.provenance["functionals"] == dict(SLIDER_RECIPE)
+    assert not outdated_functionals(default_space.provenance)
+    assert all(not m.normalize for m in default_space.functionals.models_)
+    # Spaces built before their provenance named a recipe were fitted by the authors'.
+    assert outdated_functionals({"scores": "human"}) and outdated_functionals({"functionals": dict(PAPER_RECIPE)})
+
+
 def test_functionals_are_trained_on_the_library_and_its_mixtures(default_space):
     # The provenance says what the functionals saw; the mixtures fill the gaps between the library's
     # clusters, so the functionals still pass near the library's own (logit) scores there.

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..artifact import ArtifactError, load_npz_versions, one_line, save_npz
-from ..perception.functionals import AttributeFunctionals
+from ..perception.functionals import PAPER_RECIPE, SLIDER_RECIPE, AttributeFunctionals
 from ..perception.vocabulary import PAPER, Vocabulary, VocabularyError, default_for
 from .hull import Hull, gibbs_sample
 from ..perception.functionals import StackedFunctionals
@@ -59,6 +59,14 @@ def hull_range(functionals: AttributeFunctionals, hull: Hull, seed: int = 0,
     (``points``, when given, are those points, drawn already)."""
     values = functionals.predict(hull_range_points(hull, seed) if points is None else points)
     return values.min(axis=0), values.max(axis=0)
+
+
+def outdated_functionals(provenance) -> bool:
+    """Whether a space of this ``provenance`` (its header's) fitted its functionals otherwise than this
+    version's builds do (:data:`~core.perception.functionals.SLIDER_RECIPE`): by the authors' recipe,
+    as every space built before its provenance named one did, whose sliders move less evenly."""
+    recipe = provenance.get("functionals", PAPER_RECIPE) if isinstance(provenance, dict) else PAPER_RECIPE
+    return recipe != dict(SLIDER_RECIPE)
 
 
 @dataclass
