@@ -244,6 +244,13 @@ def main(argv=None) -> int:
     if hit.any():
         log(f"  of the paths that reach their end value: {100 * np.mean(ratios[hit] <= 2):.1f}% "
             f"({hit.sum()} paths; the others stall at the hull, where steps shrink to nothing)")
+    uneven = [p for p in paths if not p.get("skipped") and p["ratio"] > 2]
+    if uneven:
+        stalled = sum(not p["reached"] for p in uneven)
+        where = [int(np.argmax(p["steps"])) for p in uneven if p["reached"]]
+        log(f"  of the {len(uneven)} uneven paths: {stalled} stall at the hull; of the others the largest step is "
+            f"the first on {where.count(0)}, the last on {where.count(args.steps - 1)}, another on "
+            f"{len(where) - where.count(0) - where.count(args.steps - 1)}")
     per_attribute = {}
     for a in space.attributes:
         r = np.array([p["ratio"] for p in paths if p["attribute"] == a and not p.get("skipped")])
