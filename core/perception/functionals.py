@@ -69,11 +69,11 @@ DEFAULT_N_CENTERS = (10, 15, 20, 30)
 # How the control-space builds fit their functionals. Plain Gaussians instead of the authors' normalised
 # activations: a normalised network is flat near each centre, where one Gaussian outweighs the rest,
 # and k-means puts centres where the materials are, so a slider leaving a library material first moved
-# far for little change, then little for much. The one-standard-error rule then takes the smoothest
-# setting the folds cannot tell from the best (fewest centres, then widest kernels, then most ridge). On
-# the built-in space (benchmarks/bench_uniformity.py
-# --every 2; the human-rated one --every 8) the paths whose largest step is at most twice the median
-# went from 75.3% to 87.6%, on the human-rated one from 63.0% to 84.7%; the CV MSE went from 0.0521 to 0.0518 and from 0.0174 to 0.0183.
+# far for little change, then little for much. The one-standard-error rule then takes the simplest
+# setting the folds cannot tell from the best (fewest centres, then widest kernels, then most ridge).
+# The paths whose largest step is at most twice the median (benchmarks/bench_uniformity.py) went from
+# 75.3% to 87.6% on the built-in space (--every 2) and from 63.0% to 84.7% on the human-rated one
+# (--every 8); the mean CV MSE from 0.0521 to 0.0518 and from 0.0174 to 0.0183.
 SLIDER_RECIPE = MappingProxyType({"normalize": False, "rule": "one_se"})
 #: The authors' recipe (Sec. 5.1), which spaces whose provenance names no recipe were fitted by.
 PAPER_RECIPE = MappingProxyType({"normalize": True, "rule": "min"})
@@ -729,8 +729,8 @@ class AttributeFunctionals:
             "normalize": arrays["normalize"][k], "bias": arrays["bias"][k], "random_state": obj.random_state,
             "centers": centers[k, : n_centers[k]], "weights": weights[k, : n_centers[k]],
             "intercept": arrays["intercept"][k]}) for k in range(n)]
-        # What a refit would use, as far as the arrays tell: plain only if every functional is. The rule
-        # is not stored (a space's provenance names its recipe), so it is the default.
+        # What a refit would use, as far as the arrays tell: normalised only if every functional is. The
+        # rule is not stored (a space's provenance names its recipe), so it is the default.
         obj.normalize = bool(np.all(arrays["normalize"]))
         obj.attributes_ = attributes
         obj.cv_mse_ = np.asarray(arrays["cv_mse"], dtype=np.float64)
