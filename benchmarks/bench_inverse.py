@@ -4,8 +4,9 @@
 
 Each problem starts at a library material, sets one attribute to its current value +-0.2 (clipped
 to [0.05, 0.95]) and holds two others. Both solvers minimise the same objective over the same hull;
-the script prints time per edit, the speed ratio, and how often each objective is lower; where SLSQP
-is lower, it restarts SLSQP from our solution to tell a different local optimum from an unfinished solve.
+the script prints time per edit, the speed ratio, and how often each objective is lower (and the same
+for the sliders' solve by continuation, :func:`core.edit.inverse.solve_continued`); where SLSQP is
+lower, it restarts SLSQP from our solution to tell a different local optimum from an unfinished solve.
 SLSQP runs with ftol 1e-12; --ftol-sweep shows what looser tolerances cost it in objective.
 """
 
@@ -22,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.space.control import ControlSpace, coordinates  # noqa: E402
-from core.edit.inverse import objective, solve, solve_slsqp  # noqa: E402
+from core.edit.inverse import objective, solve, solve_continued, solve_slsqp  # noqa: E402
 
 
 def problems(space: ControlSpace, n: int, seed: int = 0):
@@ -69,7 +70,7 @@ def main() -> int:
     # Each solver runs its own loop over the edits (interleaving single solves lets one's BLAS threads
     # slow the other down), and the loops alternate, so a slow spell of a busy machine falls on both.
     # Each edit is timed as the best of --repeats runs, as timeit does; the solves are deterministic.
-    solvers = {"ours": solve, "slsqp": solve_slsqp}
+    solvers = {"ours": solve, "slsqp": solve_slsqp, "staged": solve_continued}
     times = {name: np.full(len(cases), np.inf) for name in solvers}
     found = {}
     for _ in range(args.repeats):
@@ -90,6 +91,12 @@ def main() -> int:
     print(f"SLSQP  median {np.median(t_theirs) * 1e3:7.3f} ms  p95 {np.percentile(t_theirs, 95) * 1e3:7.3f} ms  "
           f"targets reached {r_theirs.mean():6.1%}")
     print(f"speed-up (median SLSQP / median ours)         {np.median(t_theirs) / np.median(t_ours):7.1f} x")
+    # What the sliders run (core.edit.state.edit): ours in stages of at most 0.05 from the start's values.
+    t_staged, staged = times["staged"], found["staged"]
+    f_staged = objectives(space, staged, cases)
+    print(f"ours by continuation (the sliders' solve) median {np.median(t_staged) * 1e3:7.3f} ms  p95 "
+          f"{np.percentile(t_staged, 95) * 1e3:7.3f} ms  targets reached {np.mean([r.reached for r in staged]):6.1%}; "
+          f"objective within 0.1% of ours or lower {np.mean(f_staged <= 1.001 * f_ours + 1e-8):6.1%}")
     print(f"objective: ours equal or lower {np.mean(f_ours <= f_theirs + tol):6.1%} "
           f"(strictly lower {np.mean(f_ours < f_theirs - tol):6.1%}), higher {np.mean(f_ours > f_theirs + tol):6.1%}; "
           f"mean objective ours {f_ours.mean():.5f} vs SLSQP {f_theirs.mean():.5f}; "

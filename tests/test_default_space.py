@@ -123,6 +123,25 @@ def test_most_slider_paths_move_in_even_steps(default_space):
     assert paths > 100 and even >= 0.8
 
 
+def test_a_slider_stays_on_the_branch_it_starts_on(default_space):
+    # red-acrylic, tint of reflections down to 0.1 in 8 slider steps. Each solve beginning at the start
+    # reached the first four, then jumped 1.93 (L / 100) to another family and missed (0.01 for 0.10);
+    # by continuation (solve_continued) every step is within 0.1 of the others and the target is met.
+    from core.edit.inverse import solve
+    from core.edit.state import slider_path
+
+    i = default_space.library_index("red-acrylic")
+    lab = default_space.basis.to_lab(default_space.library_coefficients[i])
+    x0 = coordinates(lab)
+    k = default_space.attributes.index("reftint")
+    values = np.linspace(float(default_space.attribute_values(x0)[k]), 0.1, 9)[1:]
+    cold = [solve(default_space.stacked, default_space.hull, x0, {"reftint": v}).x for v in values]
+    assert np.linalg.norm(np.diff([x0, *cold], axis=0), axis=1).max() > 1.0  # the jump this guards against
+    outcomes = slider_path(default_space, lab, "reftint", values)
+    steps = np.linalg.norm(np.diff(coordinates(np.stack([lab] + [o.lab for o in outcomes])), axis=0), axis=1)
+    assert outcomes[-1].reached and steps.max() - steps.min() < 0.1, steps
+
+
 def test_the_space_names_the_recipe_of_its_functionals(default_space):
     from core.perception.functionals import PAPER_RECIPE, SLIDER_RECIPE
     from core.space.control import outdated_functionals

@@ -6,7 +6,7 @@ import pytest
 from core.perception.functionals import AttributeFunctionals, RBFFunctional
 from core.space.hull import Hull
 from core.perception.functionals import StackedFunctionals
-from core.edit.inverse import _DampedGaussNewton, _step_in_hull, objective, solve, solve_slsqp
+from core.edit.inverse import _DampedGaussNewton, _step_in_hull, objective, solve, solve_continued, solve_slsqp
 
 
 @pytest.fixture(scope="module")
@@ -79,6 +79,34 @@ def test_reaches_a_reachable_target_near_the_start(problem):
     # "a" depends on axis 0 alone, so the nearest solution moves (almost) only along axis 0.
     move = result.x - x0
     assert abs(move[0]) > 0.9 * np.linalg.norm(move)
+
+
+def test_a_solve_may_begin_elsewhere_and_still_measures_from_the_start(problem):
+    stacked, _, hull, inside = problem
+    x0 = inside[0]
+    target = float(np.clip(stacked.values_and_jacobian(x0)[0][0] + 0.1, 0.05, 0.95))
+    cold = solve(stacked, hull, x0, {"a": target})
+    same = solve(stacked, hull, x0, {"a": target}, init=x0)
+    np.testing.assert_array_equal(same.x, cold.x)
+    warm = solve(stacked, hull, x0, {"a": target}, init=inside[3])  # the same nearest solution, from afar
+    assert warm.reached and np.linalg.norm(warm.x - cold.x) < 1e-3 and warm.distance == pytest.approx(cold.distance, abs=1e-3)
+
+
+def test_continuation_reaches_what_one_solve_reaches_in_stages(problem):
+    stacked, _, hull, inside = problem
+    x0 = inside[0]
+    v0 = stacked.values_and_jacobian(x0)[0]
+    targets = {"a": float(np.clip(v0[0] + 0.3, 0.05, 0.95)), "b": float(np.clip(v0[1] - 0.12, 0.05, 0.95))}
+    one = solve(stacked, hull, x0, targets)
+    staged = solve_continued(stacked, hull, x0, targets)  # 6 stages of at most 0.05
+    assert staged.reached and np.linalg.norm(staged.x - one.x) < 1e-3
+    assert staged.iterations > one.iterations and hull.contains(staged.x, tol=1e-9)
+    np.testing.assert_array_equal(solve_continued(stacked, hull, x0, targets).x, staged.x)  # one state per input
+    # A target at the start's own value is one stage, as one solve.
+    here = solve_continued(stacked, hull, x0, {"a": float(v0[0])})
+    np.testing.assert_array_equal(here.x, solve(stacked, hull, x0, {"a": float(v0[0])}).x)
+    with pytest.raises(ValueError, match="step must be a positive number"):
+        solve_continued(stacked, hull, x0, targets, step=0.0)
 
 
 def test_holding_an_attribute_keeps_it(problem):

@@ -17,7 +17,7 @@ comparison.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping
 
 import numpy as np
@@ -171,13 +171,15 @@ def solve(
     tol: float = 1e-3,
     max_iter: int = 50,
     slide: bool = True,
+    init: np.ndarray | None = None,
 ) -> EditResult:
     """Coordinates near ``x0`` (d,) whose normalised attributes reach ``targets`` ({name: value in [0, 1]}).
 
     Minimises :func:`objective`: squared target misses, plus ``hold`` ({name: weight}) terms keeping
     other attributes at their values at ``x0``, plus ``proximity * ||x - x0||^2``, over the hull
     (never left; see :func:`_relaxed_hull` for starts outside it). With ``slide=False`` the solve stops
-    where it first meets the boundary, as the paper's editor did.
+    where it first meets the boundary, as the paper's editor did. ``init`` (d,): where the iteration
+    begins, a point of the hull (default ``x0``; :func:`solve_continued` passes its last solution).
     """
     x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
     if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
@@ -185,6 +187,9 @@ def solve(
     residual, y, (values, r, J) = _residual_function(functionals, x0, targets, hold, proximity)
     A, b = _relaxed_hull(hull, x0)
     x = x0.copy()
+    if init is not None:  # where the iteration begins (inside the hull); the objective still measures from x0
+        x = np.asarray(init, dtype=np.float64).reshape(-1).copy()
+        values, r, J = residual(x)
     cost = r @ r
     damping = 1e-3
     it = 0
@@ -247,6 +252,50 @@ def solve(
         max_target_error=error,
         distance=float(np.linalg.norm(x - x0)),
     )
+
+
+# Largest change of any target between the solves of solve_continued (normalised units). With 0.05 the
+# share of even slider paths on the built-in space went from 87.6% to 89.4%, and the paths with a jump
+# (a step over 4 times the median and over 0.4) from 49 to 9 (benchmarks/bench_uniformity.py --every 2);
+# 0.025 gained nothing in a trial, at twice the solves.
+CONTINUATION_STEP = 0.05
+
+
+def solve_continued(
+    functionals: StackedFunctionals,
+    hull: Hull,
+    x0: np.ndarray,
+    targets: Mapping[str, float],
+    hold: Mapping[str, float] | None = None,
+    *,
+    step: float = CONTINUATION_STEP,
+    slide: bool = True,
+) -> EditResult:
+    """:func:`solve` by continuation: the targets are approached from their values at ``x0`` in equal
+    stages of at most ``step`` each, every stage's solve beginning where the last one ended.
+
+    Every stage minimises the same objective as :func:`solve` (measured from ``x0``), so the result is
+    one of its local minima: the one on the branch of solutions that leads from ``x0``. A solve that
+    begins at ``x0`` for a far target can land in another basin instead (a slider move that turns a
+    plastic into a metal and still misses). The stages depend only on ``x0`` and ``targets``, so the
+    result is still a function of its arguments. ``iterations`` counts every stage's.
+    """
+    x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive number, got {step}")
+    if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be {hull.dim} finite coordinates, got shape {x0.shape}")
+    names = list(targets)
+    start = functionals.values_and_jacobian(x0, rows=np.array([functionals.index(a) for a in names]))[0] \
+        if names else np.empty(0)
+    end = np.array([float(targets[a]) for a in names])
+    stages = max(1, int(np.ceil(np.max(np.abs(end - start), initial=0.0) / step - 1e-9)))
+    result, iterations = None, 0
+    for j in range(1, stages + 1):
+        stage = dict(zip(names, (start + (end - start) * (j / stages)).tolist())) if j < stages else targets
+        result = solve(functionals, hull, x0, stage, hold, slide=slide, init=None if result is None else result.x)
+        iterations += result.iterations
+    return replace(result, iterations=iterations)
 
 
 def _residual_function(functionals, x0, targets, hold, proximity):

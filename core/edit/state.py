@@ -40,7 +40,7 @@ from ..errors import CoreError
 from ..limits import HOLD_WEIGHT
 from ..space.control import ControlSpace, coordinates
 from ..brdf.grid import N_PHI_D, N_THETA_D, N_THETA_H
-from .inverse import EditResult, solve
+from .inverse import EditResult, solve_continued
 
 
 @dataclass(frozen=True)
@@ -197,8 +197,10 @@ def edit(
 ) -> EditOutcome:
     """Apply attribute ``targets`` ({name: value in [0, 1]}) and colour controls to a material's per-PC Lab (K, 3).
 
-    The attribute solve runs first, on the material as it is; the colour controls then act on its
-    result (:func:`colour_adjusted`), and ``after`` reports the attributes of what comes out.
+    The attribute solve runs first, on the material as it is, by continuation from its own values
+    (:func:`~core.edit.inverse.solve_continued`: on the branch of solutions that leads from it, so a
+    slider does not jump to another family of materials); the colour controls then act on its result
+    (:func:`colour_adjusted`), and ``after`` reports the attributes of what comes out.
 
     The result is a function of its arguments alone. A caller that lets a user move sliders should
     pass the *start* material's Lab and every slider the user has set (see :func:`slider_targets`),
@@ -218,7 +220,7 @@ def edit(
     new = lab.copy()
     _check_lightness(lightness)
     if targets:
-        result = solve(space.stacked, space.hull, x0, targets, hold, slide=slide)
+        result = solve_continued(space.stacked, space.hull, x0, targets, hold, slide=slide)
         new[:len(result.x), 0] = result.x * 100.0  # the coordinates are the L column
     coloured = colour_adjusted(space.basis, new, hue_shift_deg, saturation, lightness)
     after = dict(zip(space.attributes, space.attribute_values(coordinates(coloured)).tolist()))
