@@ -90,6 +90,10 @@ def test_a_solve_may_begin_elsewhere_and_still_measures_from_the_start(problem):
     np.testing.assert_array_equal(same.x, cold.x)
     warm = solve(stacked, hull, x0, {"a": target}, init=inside[3])  # the same nearest solution, from afar
     assert warm.reached and np.linalg.norm(warm.x - cold.x) < 1e-3 and warm.distance == pytest.approx(cold.distance, abs=1e-3)
+    assert cold.iterations > 2 and solve(stacked, hull, x0, {"a": target}, init=cold.x).iterations <= 2  # it is used
+    for bad in (x0[:3], np.full(5, np.nan), x0 + 10.0):
+        with pytest.raises(ValueError, match="init must be 5 finite coordinates inside the hull"):
+            solve(stacked, hull, x0, {"a": target}, init=bad)
 
 
 def test_continuation_reaches_what_one_solve_reaches_in_stages(problem):
@@ -107,6 +111,12 @@ def test_continuation_reaches_what_one_solve_reaches_in_stages(problem):
     np.testing.assert_array_equal(here.x, solve(stacked, hull, x0, {"a": float(v0[0])}).x)
     with pytest.raises(ValueError, match="step must be a positive number"):
         solve_continued(stacked, hull, x0, targets, step=0.0)
+    with pytest.raises(ValueError, match="targets must be finite"):
+        solve_continued(stacked, hull, x0, {"a": float("nan")})
+    # The paper's editor stops where it meets the boundary: one solve, not stages that move on along it.
+    far = {"a": 0.99}
+    np.testing.assert_array_equal(solve_continued(stacked, hull, x0, far, slide=False).x,
+                                  solve(stacked, hull, x0, far, slide=False).x)
 
 
 def test_holding_an_attribute_keeps_it(problem):

@@ -179,7 +179,8 @@ def solve(
     other attributes at their values at ``x0``, plus ``proximity * ||x - x0||^2``, over the hull
     (never left; see :func:`_relaxed_hull` for starts outside it). With ``slide=False`` the solve stops
     where it first meets the boundary, as the paper's editor did. ``init`` (d,): where the iteration
-    begins, a point of the hull (default ``x0``; :func:`solve_continued` passes its last solution).
+    begins, a point of the hull grown to contain ``x0`` (default ``x0``; :func:`solve_continued` passes
+    its last solution).
     """
     x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
     if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
@@ -187,8 +188,10 @@ def solve(
     residual, y, (values, r, J) = _residual_function(functionals, x0, targets, hold, proximity)
     A, b = _relaxed_hull(hull, x0)
     x = x0.copy()
-    if init is not None:  # where the iteration begins (inside the hull); the objective still measures from x0
+    if init is not None:  # where the iteration begins; the objective still measures from x0
         x = np.asarray(init, dtype=np.float64).reshape(-1).copy()
+        if x.shape != x0.shape or not np.all(np.isfinite(x)) or np.any(A @ x > b + 1e-9):
+            raise ValueError(f"init must be {hull.dim} finite coordinates inside the hull (or as far out as x0)")
         values, r, J = residual(x)
     cost = r @ r
     damping = 1e-3
@@ -259,6 +262,9 @@ def solve(
 # (a step over 4 times the median and over 0.4) from 49 to 9 (benchmarks/bench_uniformity.py --every 2);
 # 0.025 gained nothing in a trial, at twice the solves.
 CONTINUATION_STEP = 0.05
+#: Most stages of one solve_continued: 20 cover the sliders' whole [0, 1]; targets far outside it (a
+#: caller's, not a slider's) get coarser stages rather than thousands of solves.
+MAX_STAGES = 100
 
 
 def solve_continued(
@@ -272,28 +278,35 @@ def solve_continued(
     slide: bool = True,
 ) -> EditResult:
     """:func:`solve` by continuation: the targets are approached from their values at ``x0`` in equal
-    stages of at most ``step`` each, every stage's solve beginning where the last one ended.
+    stages of at most ``step`` each (at most :data:`MAX_STAGES`), every stage's solve beginning where
+    the last one ended.
 
     Every stage minimises the same objective as :func:`solve` (measured from ``x0``), so the result is
-    one of its local minima: the one on the branch of solutions that leads from ``x0``. A solve that
-    begins at ``x0`` for a far target can land in another basin instead (a slider move that turns a
-    plastic into a metal and still misses). The stages depend only on ``x0`` and ``targets``, so the
-    result is still a function of its arguments. ``iterations`` counts every stage's.
+    one of its local minima, and it tends to be the one on the branch of solutions that leads from
+    ``x0``. A solve that begins at ``x0`` for a far target can land in another basin instead (a slider
+    move that turns a plastic into a metal and still misses); stages make that rarer, not impossible.
+    The stages depend only on ``x0`` and ``targets``, so the result is still a function of its
+    arguments. ``iterations`` counts every stage's. ``slide=False`` is the paper's editor, which
+    stopped where it met the boundary: one :func:`solve`, since later stages would move on along it.
     """
     x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive number, got {step}")
     if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must be {hull.dim} finite coordinates, got shape {x0.shape}")
+    if not slide:
+        return solve(functionals, hull, x0, targets, hold, slide=False)
     names = list(targets)
+    end = np.array([float(targets[a]) for a in names])
+    if not np.all(np.isfinite(end)):
+        raise ValueError(f"targets must be finite numbers, got {dict(targets)}")
     start = functionals.values_and_jacobian(x0, rows=np.array([functionals.index(a) for a in names]))[0] \
         if names else np.empty(0)
-    end = np.array([float(targets[a]) for a in names])
-    stages = max(1, int(np.ceil(np.max(np.abs(end - start), initial=0.0) / step - 1e-9)))
+    stages = min(MAX_STAGES, max(1, int(np.ceil(np.max(np.abs(end - start), initial=0.0) / step - 1e-9))))
     result, iterations = None, 0
     for j in range(1, stages + 1):
         stage = dict(zip(names, (start + (end - start) * (j / stages)).tolist())) if j < stages else targets
-        result = solve(functionals, hull, x0, stage, hold, slide=slide, init=None if result is None else result.x)
+        result = solve(functionals, hull, x0, stage, hold, init=None if result is None else result.x)
         iterations += result.iterations
     return replace(result, iterations=iterations)
 

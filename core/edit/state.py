@@ -198,8 +198,9 @@ def edit(
     """Apply attribute ``targets`` ({name: value in [0, 1]}) and colour controls to a material's per-PC Lab (K, 3).
 
     The attribute solve runs first, on the material as it is, by continuation from its own values
-    (:func:`~core.edit.inverse.solve_continued`: on the branch of solutions that leads from it, so a
-    slider does not jump to another family of materials); the colour controls then act on its result
+    (:func:`~core.edit.inverse.solve_continued`: it tends to stay on the branch of solutions that
+    leads from the material, so a slider seldom jumps to another family); the colour controls then act
+    on its result
     (:func:`colour_adjusted`), and ``after`` reports the attributes of what comes out.
 
     The result is a function of its arguments alone. A caller that lets a user move sliders should
