@@ -45,6 +45,14 @@ class EditResult:
     distance: float  # ||x - x0||
 
 
+def _start(x0, hull: Hull) -> np.ndarray:
+    """``x0`` as (d,) float coordinates, checked: finite and as many as the hull has dimensions."""
+    x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
+    if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be {hull.dim} finite coordinates, got shape {x0.shape}")
+    return x0
+
+
 def _relaxed_hull(hull: Hull, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # A start outside the hull (a user's own material) is allowed: the constraint set then grows just
     # enough to contain it, so the solve never moves further out than where it began.
@@ -182,9 +190,7 @@ def solve(
     begins, a point of the hull grown to contain ``x0`` (default ``x0``; :func:`solve_continued` passes
     its last solution).
     """
-    x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
-    if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 must be {hull.dim} finite coordinates, got shape {x0.shape}")
+    x0 = _start(x0, hull)
     residual, y, (values, r, J) = _residual_function(functionals, x0, targets, hold, proximity)
     A, b = _relaxed_hull(hull, x0)
     x = x0.copy()
@@ -289,11 +295,9 @@ def solve_continued(
     arguments. ``iterations`` counts every stage's. ``slide=False`` is the paper's editor, which
     stopped where it met the boundary: one :func:`solve`, since later stages would move on along it.
     """
-    x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive number, got {step}")
-    if x0.shape != (hull.dim,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 must be {hull.dim} finite coordinates, got shape {x0.shape}")
+    x0 = _start(x0, hull)
     if not slide:
         return solve(functionals, hull, x0, targets, hold, slide=False)
     names = list(targets)

@@ -200,8 +200,7 @@ def edit(
     The attribute solve runs first, on the material as it is, by continuation from its own values
     (:func:`~core.edit.inverse.solve_continued`: it tends to stay on the branch of solutions that
     leads from the material, so a slider seldom jumps to another family); the colour controls then act
-    on its result
-    (:func:`colour_adjusted`), and ``after`` reports the attributes of what comes out.
+    on its result (:func:`colour_adjusted`), and ``after`` reports the attributes of what comes out.
 
     The result is a function of its arguments alone. A caller that lets a user move sliders should
     pass the *start* material's Lab and every slider the user has set (see :func:`slider_targets`),
