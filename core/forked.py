@@ -12,6 +12,8 @@ import multiprocessing
 import os
 import traceback
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 
 from .errors import CoreError
 
@@ -28,18 +30,50 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
     ``state`` (the dict ``function`` reads its inputs from) is updated with ``inherited`` while the work
     runs and cleared when it ends or is abandoned. With more than one worker (:func:`worker_count`) and
     the ``fork`` start method (Linux), in a pool of forked processes; otherwise in this process, in
-    order. A function whose result depends on its task alone gives the same results either way.
+    order. A function whose result depends on its task alone gives the same results either way. A
+    task's error is raised here; a worker that dies (killed for lack of memory, say) raises
+    :class:`ForkedProcessError` instead of leaving the caller waiting for its result.
     """
     state.update(inherited)
     try:
         n = worker_count(workers, len(tasks))
         if n > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with multiprocessing.get_context("fork").Pool(n) as pool:
-                yield from pool.imap_unordered(function, tasks)
+            yield from _pool_map(function, tasks, n)
         else:
             yield from map(function, tasks)
     finally:
         state.clear()
+
+
+def _pool_map(function: Callable, tasks: Sequence, n: int) -> Iterator:
+    """:func:`forked_map`'s pool: ``n`` forked workers, results as they finish, every worker gone after."""
+    # concurrent.futures, not multiprocessing.Pool: a Pool replaces a worker that dies and waits for
+    # ever for the task it held; an executor marks itself broken and fails the task.
+    pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"))
+    done = False
+    try:
+        futures = [pool.submit(function, task) for task in tasks]
+        for future in as_completed(futures):
+            try:
+                result = future.result()
+            except BrokenProcessPool as exc:
+                raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
+                                         "(killed for lack of memory?); try fewer workers") from None
+            yield result
+        done = True
+    finally:
+        if not done:  # an error, an interrupt or an abandoned loop: the work still running is not wanted
+            _stop_workers(pool)
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate ``pool``'s workers now, busy or not (``shutdown`` would let running tasks finish)."""
+    if hasattr(pool, "terminate_workers"):  # Python 3.14
+        pool.terminate_workers()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):  # earlier: no public way
+        process.terminate()
 
 
 class ForkedProcessError(CoreError):

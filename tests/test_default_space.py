@@ -186,18 +186,6 @@ def test_default_mixtures_are_convex_and_reproducible():
     np.testing.assert_array_equal(again[1], weights)
 
 
-def test_mixed_brdfs_are_the_weighted_sums():
-    from core.space.build import mixed_brdfs
-
-    rng = np.random.default_rng(3)
-    values = rng.random((6, 40, 3)).astype(np.float32)
-    indices = np.array([[0, 1, 2], [5, 4, 3]])
-    weights = np.array([[0.2, 0.3, 0.5], [1.0, 0.0, 0.0]])
-    mixed = mixed_brdfs(values, indices, weights)
-    np.testing.assert_allclose(mixed, np.einsum("bk,bknc->bnc", weights, values[indices]), rtol=1e-6)
-    assert mixed.dtype == np.float32
-
-
 def test_every_library_material_is_inside_the_hull(default_space):
     # The hull is that of the library's coordinates, so each lies inside or on a facet. 1e-9 (in x, L / 100)
     # is far above the float64 rounding of Qhull's planes (~1e-15) and far below any real distance.

@@ -96,3 +96,52 @@ def test_an_interrupted_wait_stops_the_forked_process():
         signal.signal(signal.SIGALRM, previous)
     assert time.monotonic() - started < 10
     assert not [p for p in multiprocessing.active_children() if p.name == "forked _sleeps"]
+
+
+def _dies_on_three(i):
+    if i == 3:
+        os._exit(9)
+    return i
+
+
+def _sleeps_unless_first(i):
+    time.sleep(0 if i == 0 else 60)
+    return i
+
+
+def _with_alarm(seconds, run):
+    """``run()``, failed by an alarm after ``seconds`` instead of hanging the test run."""
+    def hang(signum, frame):
+        raise TimeoutError(f"still waiting after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, hang)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        return run()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@needs_fork
+def test_forked_map_raises_when_a_worker_dies_instead_of_waiting_for_ever():
+    # multiprocessing.Pool would replace the dead worker and wait for its task's result for ever.
+    with pytest.raises(ForkedProcessError, match="_dies_on_three.*ended without a result"):
+        _with_alarm(30, lambda: list(forked_map(_dies_on_three, range(6), 2, _STATE, offset=0)))
+    assert _STATE == {}
+
+
+@needs_fork
+def test_forked_map_abandoned_stops_its_busy_workers():
+    # Taking the first result and leaving: the workers still sleeping 60 s are stopped, not waited for.
+    started = time.monotonic()
+
+    def first():
+        results = forked_map(_sleeps_unless_first, range(3), 3, _STATE)
+        value = next(results)
+        results.close()
+        return value
+
+    assert _with_alarm(30, first) == 0
+    assert time.monotonic() - started < 20
+    assert not multiprocessing.active_children()

@@ -378,6 +378,8 @@ def test_combine_tables():
     assert out.shape == (2, 4, 3) and out.dtype == np.float32
     expected = np.stack([sum(w[i, j] * tables[idx[i, j]].astype(float) for j in range(3)) for i in range(2)])
     np.testing.assert_allclose(out, expected, rtol=1e-6)
+    np.testing.assert_array_equal(combine_tables(tables, idx, w, batch=1), out)  # batches change nothing
+    assert combine_tables(tables, idx[:0], w[:0]).shape == (0, 4, 3)
     coeffs = rng.standard_normal((6, 15))  # works the same on coefficient vectors
     np.testing.assert_allclose(combine_tables(coeffs, idx, w)[0], w[0] @ coeffs[idx[0]])
     with pytest.raises(ValueError, match="convex"):

@@ -21,7 +21,7 @@ from ..forked import forked_call
 from .basis import NbrdfCells, StreamedValues, fit_streamed, one_blas_thread
 from .control import ControlSpace, coordinates, hull_range, hull_range_points
 from ..perception.functionals import SLIDER_RECIPE, AttributeFunctionals
-from .hull import Hull, convex_combination_of_nearest, gibbs_sample
+from .hull import Hull, combine_tables, convex_combination_of_nearest, gibbs_sample
 from .pca import PCSpace, StreamedFit, basis_cells, cell_chunks
 from ..upstream.layout import Upstream
 from ..upstream.published import load_published_L, merl_name
@@ -82,7 +82,7 @@ def mixture_sums(basis: PCSpace, values: np.ndarray, rows: slice, indices: np.nd
     out = np.empty((len(indices), 3, basis.n_components))
 
     def one_batch(start):  # a batch of mixtures at a time bounds the temporaries
-        mixed = mixed_brdfs(values, indices[start : start + batch], weights[start : start + batch], batch)
+        mixed = combine_tables(values, indices[start : start + batch], weights[start : start + batch], batch=batch)
         out[start : start + batch] = basis.project_partial(mixed, rows, overwrite=True)
 
     # Batches write disjoint rows of ``out``: the same result whichever thread runs which.
@@ -304,7 +304,7 @@ def _predicted_scores(predictor, materials, cells: np.ndarray, indices: np.ndarr
     # The predictor reads a few thousand cells only; the same statistics as from all basis cells.
     read = np.intersect1d(cells, statistic_cells())
     library_values = evaluate_at_cells(materials, read)
-    mixed_values = mixed_brdfs(library_values, indices, weights)
+    mixed_values = combine_tables(library_values, indices, weights)
     return predictor.linear_scores_brdf(np.concatenate([library_values, mixed_values]), read)
 
 
@@ -325,24 +325,6 @@ def default_mixtures(hull: Hull, n: int, seed: int = DEFAULT_SEED) -> tuple[np.n
     pairs = np.column_stack([first, second, first])
     return (np.vstack([indices, pairs]),
             np.vstack([weights, np.column_stack([1.0 - t, t, np.zeros(n)])]))
-
-
-def mixed_brdfs(values: np.ndarray, indices: np.ndarray, weights: np.ndarray, batch: int = 20) -> np.ndarray:
-    """The mixed BRDFs (m, N, 3) of ``weights`` (m, k) of ``values[indices]`` (values (n, N, 3) in 1/sr).
-
-    Mixed in float32, as the BRDF values are: :func:`mixture_sums` mixes each batch it projects
-    with it, and the built-in space the few thousand cells its predictor reads.
-    """
-    w = np.asarray(weights).astype(np.float32)[:, :, None, None]
-    mixed = np.empty((len(indices), *values.shape[1:]), dtype=np.result_type(values, w))
-    # A batch of mixtures at a time keeps the gathered temporaries in cache (8x faster for 600
-    # mixtures of 9,247 cells than all at once); the same float32 products and sums.
-    for start in range(0, len(indices), batch):
-        idx, wb, out = indices[start : start + batch], w[start : start + batch], mixed[start : start + batch]
-        np.multiply(values[idx[:, 0]], wb[:, 0], out=out)
-        for j in range(1, idx.shape[1]):
-            out += values[idx[:, j]] * wb[:, j]
-    return mixed
 
 
 def default_space_path(folder: str | Path) -> Path:
