@@ -56,7 +56,7 @@ def _pool_map(function: Callable, tasks: Sequence, n: int) -> Iterator:
         for future in as_completed(futures):
             try:
                 result = future.result()
-            except BrokenProcessPool as exc:
+            except BrokenProcessPool:
                 raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
                                          "(killed for lack of memory?); try fewer workers") from None
             yield result
