@@ -59,7 +59,7 @@ def step_ratio(xs: np.ndarray) -> tuple[float, np.ndarray]:
 
 
 def path_states(space: ControlSpace, index: int, attribute: str, end: float, n: int, chained: bool):
-    """(start value, Lab states (n + 1, K, 3) including the start, reached at the end) of one slider path."""
+    """(start value, Lab states (n + 1, K, 3) including the start, the n solves' outcomes) of one slider path."""
     lab = space.basis.to_lab(space.library_coefficients[index])
     k = space.attributes.index(attribute)
     # A library material outside the hull can read slightly outside [0, 1]; the add-on's slider clips it.
@@ -67,7 +67,7 @@ def path_states(space: ControlSpace, index: int, attribute: str, end: float, n: 
     values = np.linspace(v0, end, n + 1)[1:]
     outcomes = slider_path(space, lab, attribute, values, chained=chained)
     labs = np.stack([lab] + [o.lab for o in outcomes])
-    return v0, labs, bool(outcomes[-1].reached)
+    return v0, labs, outcomes
 
 
 def coordinate_steps(space: ControlSpace, n: int, chained: bool, limit: int | None, log, every: int = 1) -> list[dict]:
@@ -79,9 +79,10 @@ def coordinate_steps(space: ControlSpace, n: int, chained: bool, limit: int | No
         name = space.library_names[i]
         for attribute in space.attributes:
             for end in ENDS:
-                v0, labs, reached = path_states(space, i, attribute, end, n, chained)
+                v0, labs, outcomes = path_states(space, i, attribute, end, n, chained)
                 entry = {"material": name, "index": i, "attribute": attribute, "end": end, "start": v0,
-                         "reached": reached}
+                         "reached": bool(outcomes[-1].reached),
+                         "on_boundary": [bool(o.at_boundary) for o in outcomes]}  # per state
                 if abs(end - v0) < MIN_PATH:
                     entry["skipped"] = True
                 else:
@@ -186,9 +187,10 @@ def demo_path(space: ControlSpace, chained: bool) -> dict | None:
     name = DEMO[space.score_kind]
     if name not in space.library_names:
         return None
-    v0, labs, reached = path_states(space, space.library_index(name), "metallic", 0.9, 4, chained)
+    v0, labs, outcomes = path_states(space, space.library_index(name), "metallic", 0.9, 4, chained)
     ratio, steps = step_ratio(coordinates(labs))
-    return {"material": name, "start": v0, "ratio": ratio, "steps": steps.round(4).tolist(), "reached": reached}
+    return {"material": name, "start": v0, "ratio": ratio, "steps": steps.round(4).tolist(),
+            "reached": bool(outcomes[-1].reached)}
 
 
 def main(argv=None) -> int:
@@ -248,9 +250,11 @@ def main(argv=None) -> int:
     if uneven:
         stalled = sum(not p["reached"] for p in uneven)
         where = [int(np.argmax(p["steps"])) for p in uneven if p["reached"]]
+        onto = sum(p["on_boundary"][int(np.argmax(p["steps"]))] for p in uneven if p["reached"])
         log(f"  of the {len(uneven)} uneven paths: {stalled} stall at the hull; of the others the largest step is "
             f"the first on {where.count(0)}, the last on {where.count(args.steps - 1)}, another on "
-            f"{len(where) - where.count(0) - where.count(args.steps - 1)}")
+            f"{len(where) - where.count(0) - where.count(args.steps - 1)}, and it ends on the hull's boundary "
+            f"on {onto} of {len(where)}")
     per_attribute = {}
     for a in space.attributes:
         r = np.array([p["ratio"] for p in paths if p["attribute"] == a and not p.get("skipped")])

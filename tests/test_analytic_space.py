@@ -9,6 +9,7 @@ from core.brdf import analytic as an
 from core.cli import analytic as analytic_cli
 from core.edit import analytic as A
 from core.errors import CoreError
+from core.perception.functionals import SLIDER_RECIPE
 from core.brdf.grid import merl_grid
 from core.space.pca import basis_cells
 from core.perception.ratings import ATTRIBUTES
@@ -93,6 +94,8 @@ def test_build_from_space_and_round_trip(from_space, synthetic_space, tmp_path):
     assert set(from_space.cv_table) == set(ATTRIBUTES)
     assert all(set(row) == {"pc", "beckmann", "principled"} for row in from_space.cv_table.values())
     assert from_space.provenance["scores"] == synthetic_space.score_kind
+    # Fitted as the sliders need (the panel solves with them), and said so.
+    assert from_space.provenance["functionals"] == dict(SLIDER_RECIPE)
     path = tmp_path / "analytic.npz"
     from_space.save(path)
     loaded = A.AnalyticFunctionals.load(path)
@@ -102,6 +105,7 @@ def test_build_from_space_and_round_trip(from_space, synthetic_space, tmp_path):
         assert np.array_equal(other.params, space.params) and np.array_equal(other.box_hi, space.box_hi)
         x = space.model.features(space.params)
         assert np.allclose(other.functionals.predict_normalised(x), space.functionals.predict_normalised(x))
+        assert other.functionals.normalize is space.functionals.normalize is SLIDER_RECIPE["normalize"]
     assert isinstance(A.PrincipledSpace.load(path), A.PrincipledSpace)
 
 

@@ -112,6 +112,31 @@ def _():
             "latencies": latencies}
 
 
+@step("back_and_forth")
+def _():
+    # Sliders set, then one moved back and forth: the same slider values give the same parameters.
+    # Enable first: a new edit, started at the node's current values.
+    use(mat)
+    bpy.ops.appearance.principled_enable(filepath=functionals_path)
+    p = mat.perceptual_principled
+    start = props_state(mat)
+    p.glossy = 0.6
+    p.metallic = 0.3
+    first = props_state(mat)
+    for _ in range(20):
+        p.metallic = 0.8
+        p.metallic = 0.3
+    again, targeted = props_state(mat), list(p.targeted)
+    # A material enabled by a version that kept no start: its first slider move starts the edit there.
+    p.has_start = False
+    before_old = props_state(mat)
+    p.rough = min(1.0, p.rough + 0.1)
+    return {"start": start, "first": first, "again": again, "targeted": targeted,
+            "before_old": before_old, "after_old": props_state(mat),
+            "start_after_old": [*p.start_base_color, p.start_metallic, p.start_roughness, p.start_specular],
+            "targeted_after_old": list(p.targeted)}
+
+
 @step("enabled_draw")
 def _():
     context = types.SimpleNamespace(material=mat, active_object=obj)
@@ -226,6 +251,21 @@ def test_metallic_slider_moves_prediction_and_node(run):
     # Other sliders follow the new predictions.
     assert [v for a, v in props["sliders"].items() if a != "metallic"] == pytest.approx(
         [v for i, v in enumerate(props["predicted"]) if i != k], abs=1e-6)
+
+
+def test_a_slider_value_gives_one_set_of_parameters_whatever_the_path(run):
+    s = outcome(run, "back_and_forth")
+    first, again = s["first"], s["again"]
+    # Solved in one process from the same start and targets, stored in float32 properties.
+    for key in ("base", "metallic", "roughness", "specular", "predicted"):
+        assert again[key] == pytest.approx(first[key], abs=1e-6), key
+    assert first["sliders"]["glossy"] == pytest.approx(0.6)  # a slider set stays a target at its value
+    names = list(first["sliders"])
+    assert sorted(names[i] for i, flag in enumerate(s["targeted"]) if flag) == ["glossy", "metallic"]
+    old = s["before_old"]
+    assert s["start_after_old"] == pytest.approx([*old["base"], old["metallic"], old["roughness"], old["specular"]],
+                                                 abs=1e-6)
+    assert [names[i] for i, flag in enumerate(s["targeted_after_old"]) if flag] == ["rough"]
 
 
 def test_slider_is_fast_enough_to_be_synchronous(run):

@@ -8,9 +8,11 @@ A part of the add-on of its own, in the add-on's layout: state on ``Material.per
 (:func:`register_pointer`) as it does the main edit's.
 
 State lives on ``Material.perceptual_principled`` (:class:`.properties.PerceptualPrincipledProperties`):
-the 14 sliders, the Principled parameters they were last solved to (base colour, metallic, roughness,
-specular), the attribute values those parameters are predicted to have, the node being driven and
-the functionals file (:class:`core.edit.analytic.AnalyticFunctionals`).
+the 14 sliders, the parameters the edit began with (the start: base colour, metallic, roughness,
+specular), the sliders set since (the targets), the parameters last solved to, the attribute values
+those are predicted to have, the node being driven and the functionals file
+(:class:`core.edit.analytic.AnalyticFunctionals`). Enabling (or its refresh button) starts the edit
+again at the node's current values.
 
 :class:`.operators.APPEARANCE_OT_principled_enable` finds the material's Principled BSDF (the one feeding
 the active Material Output, else the first; with none, one is added and wired to an unlinked output;
@@ -19,10 +21,11 @@ parameter-space functionals: from the given ``.npz``, or from the cache under th
 folder, or -- built with :func:`core.edit.analytic.build_from_space` from the built-in space -- in a
 background job of :mod:`..session`.
 
-A slider change is solved synchronously in its ``update`` callback: :meth:`PrincipledSpace.edit` on the
-4 parameter features takes a few milliseconds (measured 2-6 ms with the synthetic test space), far
-below a redraw, so no debounce timer is needed (unlike :mod:`..live`, which bakes a BRDF). The solved
-parameters are written to the node's sockets and the other sliders follow the new predictions.
+A slider change is solved synchronously in its ``update`` callback: :meth:`PrincipledSpace.edit` from the
+start, with every set slider as a target (so a slider value gives one set of parameters, whatever the
+path to it, as in the main edit), on the 4 parameter features takes a few milliseconds, far below a
+redraw, so no debounce timer is needed (unlike :mod:`..live`, which bakes a BRDF). The solved
+parameters are written to the node's sockets and the sliders not set follow the new predictions.
 """
 
 from .operators import APPEARANCE_OT_principled_disable, APPEARANCE_OT_principled_enable

@@ -20,8 +20,28 @@ def params_of(props) -> dict:
             "roughness": props.roughness_input, "specular": props.specular_input}
 
 
-def _store(props, space, params, keep: str | None = None) -> dict:
-    """Store ``params`` and their predicted attributes; sliders follow the predictions (but ``keep``)."""
+def start_of(props) -> dict:
+    """The parameters the edit began with: every slider solve starts from them."""
+    return {"base_color": list(props.start_base_color), "metallic": props.start_metallic,
+            "roughness": props.start_roughness, "specular": props.start_specular}
+
+
+def _start_here(props, params: dict) -> None:
+    """Begin a new edit at ``params``: they become the start, and no slider is a target yet."""
+    props.start_base_color = params["base_color"]
+    props.start_metallic, props.start_roughness = params["metallic"], params["roughness"]
+    props.start_specular = params["specular"]
+    props.targeted = [False] * len(ATTRIBUTES)
+    props.has_start = True
+
+
+def targets_of(props) -> dict[str, float]:
+    """The sliders set since the edit began, at the values they show: ``{attribute: target}``."""
+    return {a: float(getattr(props, a)) for a, flag in zip(ATTRIBUTES, props.targeted) if flag}
+
+
+def _store(props, space, params, keep=()) -> dict:
+    """Store ``params`` and their predicted attributes; sliders follow the predictions (but those in ``keep``)."""
     global _writing
     values = space.attributes(params)
     _writing += 1
@@ -31,7 +51,7 @@ def _store(props, space, params, keep: str | None = None) -> dict:
         props.specular_input = params["specular"]
         props.predicted = [values.get(a, 0.0) for a in ATTRIBUTES]
         for a in ATTRIBUTES:
-            if a in values and a != keep:
+            if a in values and a not in keep:
                 setattr(props, a, min(max(values[a], 0.0), 1.0))
     finally:
         _writing -= 1
@@ -51,6 +71,7 @@ def bind(material, node, path) -> dict:
     source = str(provenance.get("source", "unknown source")).removeprefix("library of ")
     scores = {"human": "rated by people", "predicted": "predicted"}.get(provenance.get("scores"), "unknown scores")
     props.source_label = f"{source.partition(' (')[0]} ({scores})"
+    _start_here(props, params)
     _store(props, space, params)
     props.enabled = True
     props.status = "Sliders show predicted attributes of the node's current values"
@@ -72,9 +93,18 @@ def on_slider(material, name: str) -> None:
         props.status = ("The functionals file is missing: click Enable again" if space is None
                         else "The Principled BSDF node is gone: click Enable again")
         return
+    if not props.has_start:  # enabled by a version that kept no start: the edit begins where it is
+        _start_here(props, params_of(props))
+    # Solved from the start with every slider set since as a target, as the main edit is: a slider
+    # value gives one set of parameters, whatever the path to it (solving from the last result drifted
+    # up to 0.63 in a parameter over 100 back-and-forth cycles on the built-in space's functionals).
+    flags = list(props.targeted)
+    flags[ATTRIBUTES.index(name)] = True
+    props.targeted = flags
     target = getattr(props, name)
-    params = space.edit(params_of(props), {name: target})
-    values = _store(props, space, params, keep=name)
+    targets = targets_of(props)
+    params = space.edit(start_of(props), targets)
+    values = _store(props, space, params, keep=targets)
     write_node(node, space, params)
     last_latency_s = time.perf_counter() - started
     miss = abs(values.get(name, target) - target)

@@ -27,8 +27,8 @@ in [0, 1]. Chromaticity stays out, as in the paper's PC space (Sec. 5.1: functio
 reflectance, colour is edited apart): an edit rescales the colour, so its hue and saturation are kept.
 
 :class:`ParameterSpace` (and :class:`PrincipledSpace`) evaluates and inverts these functionals inside the
-box of fitted feature ranges, reusing :func:`core.edit.inverse.solve` with the box as a :class:`core.space.hull.Hull`,
-so an ordinary Principled BSDF can be driven by perceptual sliders without baking a BRDF.
+box of fitted feature ranges, reusing the sliders' solve (:func:`core.edit.inverse.solve_continued`) with the
+box as a :class:`core.space.hull.Hull`, so an ordinary Principled BSDF can be driven by perceptual sliders without baking a BRDF.
 
 Never imports bpy.
 """
@@ -47,10 +47,10 @@ from ..brdf import colour
 from ..brdf.analytic import microfacet_d, smith_g2
 from ..artifact import ArtifactError, load_npz, save_npz
 from ..space.control import coordinates
-from ..perception.functionals import DEFAULT_N_CENTERS, AttributeFunctionals
+from ..perception.functionals import DEFAULT_N_CENTERS, SLIDER_RECIPE, AttributeFunctionals
 from ..brdf.grid import merl_grid
 from ..space.hull import Hull, combine_tables, convex_combination_of_nearest
-from .inverse import StackedFunctionals, solve
+from .inverse import StackedFunctionals, solve_continued
 from ..space.pca import EPS
 
 KIND = "analytic-functionals"
@@ -434,9 +434,12 @@ def _n_centers_for(n: int, cv: int = 5) -> tuple[int, ...]:
 
 def train_functionals(X, Y, attributes) -> AttributeFunctionals:
     """Attribute functionals on features ``X`` (n, F) against scores ``Y`` (n, n_attr), hyperparameters by 5-fold CV."""
-    # The authors' recipe, not the control spaces' SLIDER_RECIPE: benchmarks/bench_uniformity.py
-    # measures the evenness of PC-space sliders only, and these reproduce the paper's Sec. 7 table.
-    return AttributeFunctionals(n_centers=_n_centers_for(len(X)), random_state=0).fit(X, Y, attributes)
+    # The sliders' recipe, as the control spaces' functionals: the Principled panel solves with these.
+    # By the authors' recipe its slider paths were even (largest / median step <= 2) on 44.0% of paths
+    # and reached their end on 66.6%; by this one on 67.5% and 82.5% (the built-in space's library,
+    # benchmarks/bench_principled_sliders.py --every 2).
+    return AttributeFunctionals(n_centers=_n_centers_for(len(X)), random_state=0, **SLIDER_RECIPE).fit(
+        X, Y, attributes)
 
 
 @dataclass
@@ -485,14 +488,16 @@ class ParameterSpace:
     def edit(self, params, targets: dict, hold: dict | None = None):
         """Parameters reaching attribute ``targets`` ({name: value in [0, 1]}) nearest to ``params``.
 
-        The inverse solve of :func:`core.edit.inverse.solve` in feature space, the box of fitted ranges as a
-        :class:`core.space.hull.Hull` (its corners) so the functionals are never extrapolated; ``hold`` keeps
-        other attributes ({name: weight}). Colours keep their chromaticity. Returns the same type as
-        ``params`` (dict or vector).
+        The sliders' inverse solve (:func:`core.edit.inverse.solve_continued`) in feature space, the box of
+        fitted ranges as a :class:`core.space.hull.Hull` (its corners) so the functionals are never
+        extrapolated; ``hold`` keeps other attributes ({name: weight}). Colours keep their chromaticity.
+        Returns the same type as ``params`` (dict or vector). As with :func:`core.edit.state.edit`, a
+        caller driving sliders passes the *start* parameters and every slider set since, never the last
+        result, so that a slider value gives one set of parameters whatever path led to it.
         """
         p = self._vector(params)
         x0 = self.model.features(p)[0]
-        result = solve(self._stacked, self._box_hull(p), x0, targets, hold)
+        result = solve_continued(self._stacked, self._box_hull(p), x0, targets, hold)
         new = self.model.from_features(result.x, p)
         return self.model.to_dict(new) if isinstance(params, dict) else new
 
@@ -674,7 +679,8 @@ def build_from_upstream(root, basis=None, log=print, n_cells: int = N_FIT_CELLS)
     pc = train_functionals(positions, mos.scores, ATTRIBUTES)
     provenance = {"scores": "human", "source": "Serrano et al. 2016 MOS of 346 rated stimuli",
                   "stimuli": "MERL: 5-PC reconstructions; synthesized: convex combination of 3 nearest MERL "
-                             "in published-L space", "fit_cells": len(geom.cells), "metric": "log-relative"}
+                             "in published-L space", "fit_cells": len(geom.cells), "metric": "log-relative",
+                  "functionals": dict(SLIDER_RECIPE)}
     spaces = {}
     for name in MODELS:
         log(f"fitting the {name} model and training its functionals")
@@ -698,7 +704,7 @@ def build_from_space(space, n_cells: int = N_FIT_CELLS, log=None) -> AnalyticFun
     x = coordinates(space.basis.to_lab(space.library_coefficients))
     scores = space.mos_values(x)
     provenance = {"scores": space.score_kind, "source": f"library of {space.label}", "fit_cells": len(geom.cells),
-                  "metric": "log-relative"}
+                  "metric": "log-relative", "functionals": dict(SLIDER_RECIPE)}
     spaces = {n: fit_parameter_space(n, values, geom, scores, space.attributes, provenance=provenance, log=log)
               for n in MODELS}
     table = {a: {"pc": float(space.functionals.cv_mse_[k]), **{n: float(s.functionals.cv_mse_[k])
