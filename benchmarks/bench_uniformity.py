@@ -18,7 +18,9 @@
    mean CIEDE2000 (:func:`core.render.imagediff.ciede2000`, one exposure per path: the start's) over the
    eroded sphere between consecutive renders; evenness = coefficient of variation (std / mean) of the
    step sizes. Reported: both CVs and the fraction of paths where the attribute path is more even.
-   The demo path's 4 steps are rendered and measured the same way.
+   The demo path's 4 steps are rendered and measured the same way, and the paper's own example of
+   Fig. 10 (fabric-like to metallic-like: the demo material's metallic to 0.9 in ``--steps`` steps) is
+   compared with linear interpolation as the sampled paths are.
 3. Gradients: |grad| of each normalised functional at each library material, the library median
    and the fraction of materials below a tenth of it (plateaus).
 
@@ -146,24 +148,40 @@ def fig10(space: ControlSpace, paths: list[dict], n: int, sample: int, resolutio
     out = []
     began = time.perf_counter()
     for j, p in enumerate(chosen):
-        _, labs, _ = path_states(space, p["index"], p["attribute"], p["end"], n, chained)
-        attribute_images = [_render(space, lab, env, camera) for lab in labs]
-        first = space.basis.from_lab(labs[0])
-        last = space.basis.from_lab(labs[-1])
-        linear_images = [attribute_images[0]]
-        for t in np.linspace(0.0, 1.0, n + 1)[1:-1]:
-            linear_images.append(_render(space, space.basis.to_lab((1 - t) * first + t * last), env, camera))
-        linear_images.append(attribute_images[-1])
-        mask = imagediff.erode(render_mask(camera), 1)
-        exposure = imagediff.exposure_scale(attribute_images[0], mask)
-        a_steps = perceptual_steps(space, attribute_images, mask, exposure)
-        l_steps = perceptual_steps(space, linear_images, mask, exposure)
-        out.append({"material": p["material"], "attribute": p["attribute"], "end": p["end"],
-                    "attribute_de": a_steps.round(4).tolist(), "linear_de": l_steps.round(4).tolist(),
-                    "attribute_cv": cv(a_steps), "linear_cv": cv(l_steps)})
+        out.append(against_linear(space, p, n, env, camera, chained))
         log(f"  {j + 1}/{len(chosen)} {p['material']} {p['attribute']} -> {p['end']}: CV attribute "
             f"{out[-1]['attribute_cv']:.3f}, linear {out[-1]['linear_cv']:.3f} ({time.perf_counter() - began:.0f} s)")
     return out
+
+
+def against_linear(space: ControlSpace, path: dict, n: int, env: np.ndarray, camera: Camera, chained: bool) -> dict:
+    """One path's CIEDE2000 steps (``n`` steps) and their CV, by the slider and by linear PC interpolation."""
+    _, labs, _ = path_states(space, path["index"], path["attribute"], path["end"], n, chained)
+    attribute_images = [_render(space, lab, env, camera) for lab in labs]
+    first = space.basis.from_lab(labs[0])
+    last = space.basis.from_lab(labs[-1])
+    linear_images = [attribute_images[0]]
+    for t in np.linspace(0.0, 1.0, n + 1)[1:-1]:
+        linear_images.append(_render(space, space.basis.to_lab((1 - t) * first + t * last), env, camera))
+    linear_images.append(attribute_images[-1])
+    mask = imagediff.erode(render_mask(camera), 1)
+    exposure = imagediff.exposure_scale(attribute_images[0], mask)
+    a_steps = perceptual_steps(space, attribute_images, mask, exposure)
+    l_steps = perceptual_steps(space, linear_images, mask, exposure)
+    return {"material": path["material"], "attribute": path["attribute"], "end": path["end"],
+            "attribute_de": a_steps.round(4).tolist(), "linear_de": l_steps.round(4).tolist(),
+            "attribute_cv": cv(a_steps), "linear_cv": cv(l_steps)}
+
+
+def paper_example(space: ControlSpace, n: int, resolution: int, chained: bool, log) -> dict | None:
+    """Fig. 10's own example, fabric-like to metallic-like: the demo material's metallic to 0.9 in ``n`` steps,
+    against linear PC interpolation (as :func:`fig10`)."""
+    name = DEMO[space.score_kind]
+    env = courtyard(log) if name in space.library_names else None
+    if env is None:
+        return None
+    path = {"material": name, "index": space.library_index(name), "attribute": "metallic", "end": 0.9}
+    return against_linear(space, path, n, env, Camera(width=resolution, height=resolution), chained)
 
 
 def render_mask(camera: Camera) -> np.ndarray:
@@ -265,6 +283,13 @@ def main(argv=None) -> int:
     if args.sample > 0:
         log(f"\nFig. 10: {args.sample} sampled paths rendered at {args.resolution} px (numpy reference), "
             "CIEDE2000 between consecutive steps")
+        example = paper_example(space, args.steps, args.resolution, args.chained, log)
+        if example:
+            log(f"  the paper's example, fabric-like to metallic-like ({example['material']}, metallic -> 0.9 in "
+                f"{args.steps} steps): CV attribute {example['attribute_cv']:.3f}, linear {example['linear_cv']:.3f}; "
+                f"steps {example['attribute_de']} and {example['linear_de']}")
+            if demo:
+                demo["paper_example"] = example
         comparison = fig10(space, paths, args.steps, args.sample, args.resolution, args.seed, args.chained, log)
         if comparison:
             a_cv = np.array([c["attribute_cv"] for c in comparison])
