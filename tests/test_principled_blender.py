@@ -133,7 +133,7 @@ def _():
     p.rough = min(1.0, p.rough + 0.1)
     return {"start": start, "first": first, "again": again, "targeted": targeted,
             "before_old": before_old, "after_old": props_state(mat),
-            "start_after_old": [*p.start_base_color, p.start_metallic, p.start_roughness, p.start_specular],
+            "start_after_old": list(p.start),
             "targeted_after_old": list(p.targeted)}
 
 

@@ -54,15 +54,9 @@ class PerceptualPrincipledProperties(PropertyGroup):
     # set since: the targets. ``has_start`` is False on materials enabled by a version that kept none.
     has_start: BoolProperty(name="Has Start", default=False, options=set(),
                             description="The parameters the sliders' edit began with are recorded")
-    start_base_color: FloatVectorProperty(name="Start Base Color", size=3, subtype='COLOR', min=0.0, max=1.0,
-                                          default=(0.8, 0.8, 0.8), options=set(),
-                                          description="Base colour the edit began with (linear RGB)")
-    start_metallic: FloatProperty(name="Start Metallic", min=0.0, max=1.0, default=0.0, options=set(),
-                                  description="Metallic input the edit began with")
-    start_roughness: FloatProperty(name="Start Roughness", min=0.0, max=1.0, default=0.5, options=set(),
-                                   description="Roughness input the edit began with")
-    start_specular: FloatProperty(name="Start Specular IOR Level", min=0.0, max=1.0, default=0.5, options=set(),
-                                  description="Specular IOR Level input the edit began with")
+    start: FloatVectorProperty(name="Start", size=6, min=0.0, max=1.0, default=(0.8, 0.8, 0.8, 0.0, 0.5, 0.5),
+                               options=set(), description="Parameters the edit began with: base colour "
+                               "(linear RGB), Metallic, Roughness and Specular IOR Level inputs")
     targeted: BoolVectorProperty(name="Set Sliders", size=len(ATTRIBUTES), options=set(),
                                  description="Sliders the artist has set since the edit began (the targets)")
     predicted: FloatVectorProperty(name="Predicted", size=len(ATTRIBUTES), options=set(),

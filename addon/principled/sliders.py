@@ -22,15 +22,13 @@ def params_of(props) -> dict:
 
 def start_of(props) -> dict:
     """The parameters the edit began with: every slider solve starts from them."""
-    return {"base_color": list(props.start_base_color), "metallic": props.start_metallic,
-            "roughness": props.start_roughness, "specular": props.start_specular}
+    r, g, b, metallic, roughness, specular = props.start
+    return {"base_color": [r, g, b], "metallic": metallic, "roughness": roughness, "specular": specular}
 
 
 def _start_here(props, params: dict) -> None:
     """Begin a new edit at ``params``: they become the start, and no slider is a target yet."""
-    props.start_base_color = params["base_color"]
-    props.start_metallic, props.start_roughness = params["metallic"], params["roughness"]
-    props.start_specular = params["specular"]
+    props.start = [*params["base_color"], params["metallic"], params["roughness"], params["specular"]]
     props.targeted = [False] * len(ATTRIBUTES)
     props.has_start = True
 
