@@ -137,6 +137,21 @@ def _():
             "targeted_after_old": list(p.targeted)}
 
 
+@step("hand_edit")
+def _():
+    # The artist changes the node by hand, then moves a slider: the change is the new start, not undone.
+    use(mat)
+    p = mat.perceptual_principled
+    p.metallic = 0.5
+    node = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    node.inputs["Roughness"].default_value = 0.9
+    node.inputs["Base Color"].default_value = (0.1, 0.5, 0.2, 1.0)
+    by_hand = node_state(mat)
+    p.glossy = min(1.0, p.glossy + 0.05)
+    return {"by_hand": by_hand, "start": list(p.start), "targeted": list(p.targeted), "status": p.status,
+            "after": props_state(mat)}
+
+
 @step("enabled_draw")
 def _():
     context = types.SimpleNamespace(material=mat, active_object=obj)
@@ -266,6 +281,18 @@ def test_a_slider_value_gives_one_set_of_parameters_whatever_the_path(run):
     assert s["start_after_old"] == pytest.approx([*old["base"], old["metallic"], old["roughness"], old["specular"]],
                                                  abs=1e-6)
     assert [names[i] for i, flag in enumerate(s["targeted_after_old"]) if flag] == ["rough"]
+
+
+def test_a_change_to_the_node_by_hand_starts_the_edit_again_there(run):
+    s = outcome(run, "hand_edit")
+    hand = s["by_hand"]
+    assert s["start"] == pytest.approx([*hand["base"], hand["metallic"], hand["roughness"], hand["specular"]],
+                                       abs=1e-6)
+    names = list(s["after"]["sliders"])
+    assert [names[i] for i, flag in enumerate(s["targeted"]) if flag] == ["glossy"]  # the earlier targets went
+    assert s["status"].startswith("The node was changed by hand")
+    colour = s["after"]["base"]  # solved from the hand-made green: its chromaticity stays
+    assert max(colour) == pytest.approx(colour[1]) and colour[1] > 2 * colour[0]
 
 
 def test_slider_is_fast_enough_to_be_synchronous(run):

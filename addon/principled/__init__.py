@@ -12,7 +12,8 @@ the 14 sliders, the parameters the edit began with (the start: base colour, meta
 specular), the sliders set since (the targets), the parameters last solved to, the attribute values
 those are predicted to have, the node being driven and the functionals file
 (:class:`core.edit.analytic.AnalyticFunctionals`). Enabling (or its refresh button) starts the edit
-again at the node's current values.
+again at the node's current values; so does a slider moved after the artist changed the node by hand
+(the change is kept, never undone by the sliders).
 
 :class:`.operators.APPEARANCE_OT_principled_enable` finds the material's Principled BSDF (the one feeding
 the active Material Output, else the first; with none, one is added and wired to an unlinked output;

@@ -33,6 +33,18 @@ def _start_here(props, params: dict) -> None:
     props.has_start = True
 
 
+def _hand_edited(node, props, space) -> dict | None:
+    """The node's parameters (clipped into the model's bounds) when they are not those the sliders last
+    wrote -- the artist changed the node by hand -- else None."""
+    current = read_params(node)
+    written = params_of(props)
+    # Node sockets and properties are both float32, so untouched values are equal; 1e-5 is far below
+    # any change by hand.
+    changed = any(abs(a - b) > 1e-5 for a, b in zip(current["base_color"], written["base_color"])) or \
+        any(abs(current[k] - written[k]) > 1e-5 for k in ("metallic", "roughness", "specular"))
+    return space.model.to_dict(space.model.from_dict(current)) if changed else None
+
+
 def targets_of(props) -> dict[str, float]:
     """The sliders set since the edit began, at the values they show: ``{attribute: target}``."""
     return {a: float(getattr(props, a)) for a, flag in zip(ATTRIBUTES, props.targeted) if flag}
@@ -91,7 +103,10 @@ def on_slider(material, name: str) -> None:
         props.status = ("The functionals file is missing: click Enable again" if space is None
                         else "The Principled BSDF node is gone: click Enable again")
         return
-    if not props.has_start:  # enabled by a version that kept no start: the edit begins where it is
+    restarted = _hand_edited(node, props, space)
+    if restarted is not None:  # the artist's own change to the node is kept: the edit begins there
+        _start_here(props, restarted)
+    elif not props.has_start:  # enabled by a version that kept no start: the edit begins where it is
         _start_here(props, params_of(props))
     # Solved from the start with every slider set since as a target, as the main edit is: a slider
     # value gives one set of parameters, whatever the path to it (solving from the last result drifted
@@ -106,5 +121,6 @@ def on_slider(material, name: str) -> None:
     write_node(node, space, params)
     last_latency_s = time.perf_counter() - started
     miss = abs(values.get(name, target) - target)
-    props.status = (f"{ATTRIBUTE_LABELS[name]}: reached" if miss < 0.02 else
-                    f"{ATTRIBUTE_LABELS[name]}: {values.get(name, 0.0):.2f} is as far as a Principled BSDF goes")
+    props.status = (("The node was changed by hand: the sliders start again from it. " if restarted else "")
+                    + (f"{ATTRIBUTE_LABELS[name]}: reached" if miss < 0.02 else
+                       f"{ATTRIBUTE_LABELS[name]}: {values.get(name, 0.0):.2f} is as far as a Principled BSDF goes"))
