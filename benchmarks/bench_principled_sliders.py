@@ -12,9 +12,12 @@ of its training materials (``params``), every ``--every``-th.
    shorter than 0.05 on the slider scale are skipped. Once by the panel's solve (by continuation,
    :func:`core.edit.inverse.solve_continued`) and once by one :func:`core.edit.inverse.solve`.
 2. One state per value: from three starts, a slider moved between 0.3 and 0.8 ``--cycles`` times, each move
-   solved from the last result (as the panel did before it kept its start) and from the start (now): the
-   largest parameter change between the first and the last visit of 0.3.
+   solved from the start (now) and, by one solve, from the last result (as the panel did before it kept
+   its start): the largest parameter change between the first and the last visit of 0.3.
 3. Wall time per slider edit of part 1, both solves.
+
+The functionals' recipe is the file's: for the panel's figures before its functionals were fitted by
+the sliders' recipe, pass a file written by ``analytic-functionals`` of an earlier version (eeee522).
 """
 
 from __future__ import annotations
@@ -89,22 +92,21 @@ def main(argv=None) -> int:
 
     space = analytic.PrincipledSpace.load(args.functionals)
     starts = space.params[:: max(1, args.every)]
-    source = (space.provenance or {}).get("source", "unknown source")
-    print(f"Principled functionals of {source}: {len(starts)} starts, {args.steps} steps per path", flush=True)
-    for label, context in (("panel's solve (continuation)", contextmanager(lambda: (yield))()),
-                           ("one solve (before)", one_solve())):
+    provenance = space.provenance or {}
+    recipe = provenance.get("functionals", "the authors' (no recipe recorded)")
+    print(f"Principled functionals of {provenance.get('source', 'unknown source')}, fitted by recipe {recipe}: "
+          f"{len(starts)} starts, {args.steps} steps per path; drift over {args.cycles} cycles 0.3 <-> 0.8 "
+          "(largest parameter change between the first and the last visit of 0.3)", flush=True)
+    modes = (("the panel now: by continuation, every move from the start", contextmanager(lambda: (yield))(), False),
+             ("the panel before: one solve, every move from the last result", one_solve(), True))
+    for label, context, chained in modes:
         with context:
             ratios, reached, seconds = paths(space, starts, args.steps)
-        print(f"  {label}: {len(ratios)} paths, largest / median <= 2 on {100 * np.mean(ratios <= 2):.1f}%, "
+            drift = [cycle_drift(space, s, a, args.cycles, chained) for a in CYCLE_ATTRIBUTES for s in CYCLE_STARTS]
+        print(f"  {label}:\n    {len(ratios)} paths, largest / median <= 2 on {100 * np.mean(ratios <= 2):.1f}%, "
               f"median {np.median(ratios):.2f}, p90 {np.percentile(ratios, 90):.2f}; end reached on "
-              f"{100 * np.mean(reached):.1f}%; {1e3 * seconds:.2f} ms per edit", flush=True)
-
-    print(f"\nOne state per value: largest parameter change between the first and the last visit of 0.3, "
-          f"{args.cycles} cycles 0.3 <-> 0.8", flush=True)
-    for chained, label in ((True, "each move from the last result (before)"), (False, "from the start (now)")):
-        drift = [cycle_drift(space, s, a, args.cycles, chained) for a in CYCLE_ATTRIBUTES for s in CYCLE_STARTS]
-        print(f"  {label}: max {max(drift):.4f}, median {np.median(drift):.4f} over {len(drift)} "
-              "start/attribute pairs", flush=True)
+              f"{100 * np.mean(reached):.1f}%; {1e3 * seconds:.2f} ms per edit\n    drift: max {max(drift):.4f}, "
+              f"median {np.median(drift):.4f} over {len(drift)} start/attribute pairs", flush=True)
     return 0
 
 

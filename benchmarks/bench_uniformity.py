@@ -122,25 +122,9 @@ def courtyard(log) -> np.ndarray | None:
     return hdri.read_exr(found[0])
 
 
-def demo_perceptual(space: ControlSpace, chained: bool, resolution: int, log) -> list[float] | None:
-    """Mean CIEDE2000 (4,) between the consecutive renders of the Fig. 1 demo path (as in :func:`fig10`)."""
-    name = DEMO[space.score_kind]
-    env = courtyard(log) if name in space.library_names else None
-    if env is None:
-        return None
-    _, labs, _ = path_states(space, space.library_index(name), "metallic", 0.9, 4, chained)
-    camera = Camera(width=resolution, height=resolution)
-    images = [_render(space, lab, env, camera) for lab in labs]
-    mask = imagediff.erode(render_mask(camera), 1)
-    return perceptual_steps(space, images, mask, imagediff.exposure_scale(images[0], mask)).round(3).tolist()
-
-
-def fig10(space: ControlSpace, paths: list[dict], n: int, sample: int, resolution: int, seed: int, chained: bool,
-          log) -> list[dict]:
+def fig10(space: ControlSpace, paths: list[dict], n: int, sample: int, env: np.ndarray, resolution: int, seed: int,
+          chained: bool, log) -> list[dict]:
     """Part 2: attribute path vs linear PC interpolation between the same end points, in CIEDE2000 steps."""
-    env = courtyard(log)
-    if env is None:
-        return []
     camera = Camera(width=resolution, height=resolution)
     candidates = [p for p in paths if not p.get("skipped")]
     rng = np.random.default_rng(seed)
@@ -173,12 +157,11 @@ def against_linear(space: ControlSpace, path: dict, n: int, env: np.ndarray, cam
             "attribute_cv": cv(a_steps), "linear_cv": cv(l_steps)}
 
 
-def paper_example(space: ControlSpace, n: int, resolution: int, chained: bool, log) -> dict | None:
-    """Fig. 10's own example, fabric-like to metallic-like: the demo material's metallic to 0.9 in ``n`` steps,
-    against linear PC interpolation (as :func:`fig10`)."""
+def demo_against_linear(space: ControlSpace, n: int, env: np.ndarray, resolution: int, chained: bool) -> dict | None:
+    """The demo path (its material's metallic to 0.9, fabric-like to metallic-like as in the paper's Fig. 10)
+    in ``n`` steps, against linear PC interpolation (:func:`against_linear`); None without the material."""
     name = DEMO[space.score_kind]
-    env = courtyard(log) if name in space.library_names else None
-    if env is None:
+    if name not in space.library_names:
         return None
     path = {"material": name, "index": space.library_index(name), "attribute": "metallic", "end": 0.9}
     return against_linear(space, path, n, env, Camera(width=resolution, height=resolution), chained)
@@ -239,16 +222,17 @@ def main(argv=None) -> int:
     log("\n|grad| of the normalised functionals at the library materials (median; fraction under 0.1 x median):")
     log("  " + ", ".join(f"{a} {g['median']:.3f}/{g['plateau_fraction']:.2f}" for a, g in grads.items()))
 
+    env = courtyard(log) if args.sample > 0 else None  # the renders' lighting (None: renders skipped)
     demo = demo_path(space, args.chained)
     if demo:
         log(f"\nFig. 1 demo path ({demo['material']}, metallic {demo['start']:.3f} -> 0.9 in 4 steps): "
             f"steps {demo['steps']}, largest / median {demo['ratio']:.2f}, reached {demo['reached']}")
-        if args.sample > 0:
-            demo["ciede2000"] = demo_perceptual(space, args.chained, args.resolution, log)
-            if demo["ciede2000"]:
-                de = np.array(demo["ciede2000"])
-                log(f"  its CIEDE2000 steps ({args.resolution} px renders): {demo['ciede2000']}, largest / median "
-                    f"{de.max() / np.median(de):.2f}, CV {cv(de):.3f}")
+        compared = demo_against_linear(space, 4, env, args.resolution, args.chained) if env is not None else None
+        if compared:
+            demo["ciede2000"] = compared["attribute_de"]
+            de = np.array(demo["ciede2000"])
+            log(f"  its CIEDE2000 steps ({args.resolution} px renders): {demo['ciede2000']}, largest / median "
+                f"{de.max() / np.median(de):.2f}, CV {cv(de):.3f}")
 
     log("\ncoordinate steps:")
     paths = coordinate_steps(space, args.steps, args.chained, args.limit, log, args.every)
@@ -280,17 +264,17 @@ def main(argv=None) -> int:
     log("  per attribute, fraction <= 2: " + ", ".join(f"{a} {v:.2f}" for a, v in per_attribute.items()))
 
     comparison = []
-    if args.sample > 0:
+    if env is not None:
         log(f"\nFig. 10: {args.sample} sampled paths rendered at {args.resolution} px (numpy reference), "
             "CIEDE2000 between consecutive steps")
-        example = paper_example(space, args.steps, args.resolution, args.chained, log)
+        example = demo_against_linear(space, args.steps, env, args.resolution, args.chained)
         if example:
             log(f"  the paper's example, fabric-like to metallic-like ({example['material']}, metallic -> 0.9 in "
                 f"{args.steps} steps): CV attribute {example['attribute_cv']:.3f}, linear {example['linear_cv']:.3f}; "
                 f"steps {example['attribute_de']} and {example['linear_de']}")
             if demo:
                 demo["paper_example"] = example
-        comparison = fig10(space, paths, args.steps, args.sample, args.resolution, args.seed, args.chained, log)
+        comparison = fig10(space, paths, args.steps, args.sample, env, args.resolution, args.seed, args.chained, log)
         if comparison:
             a_cv = np.array([c["attribute_cv"] for c in comparison])
             l_cv = np.array([c["linear_cv"] for c in comparison])

@@ -12,8 +12,6 @@ import multiprocessing
 import os
 import traceback
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 
 from .errors import CoreError
 
@@ -45,35 +43,31 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
         state.clear()
 
 
+#: Seconds between checks that every worker of :func:`forked_map` is alive, while waiting for a result.
+POLL_S = 0.5
+
+
 def _pool_map(function: Callable, tasks: Sequence, n: int) -> Iterator:
-    """:func:`forked_map`'s pool: ``n`` forked workers, results as they finish, every worker gone after."""
-    # concurrent.futures, not multiprocessing.Pool: a Pool replaces a worker that dies and waits for
-    # ever for the task it held; an executor marks itself broken and fails the task.
-    pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"))
-    done = False
-    try:
-        futures = [pool.submit(function, task) for task in tasks]
-        for future in as_completed(futures):
-            try:
-                result = future.result()
-            except BrokenProcessPool:
-                raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
-                                         "(killed for lack of memory?); try fewer workers") from None
+    """:func:`forked_map`'s pool: ``n`` forked workers, results as they finish; every worker stopped after."""
+    others = set(multiprocessing.active_children())
+    with multiprocessing.get_context("fork").Pool(n) as pool:  # its exit terminates the workers
+        # A Pool replaces a worker that dies and waits for ever for the task it held, so its first
+        # workers are watched (a Pool's workers never exit on their own unless maxtasksperchild is set).
+        workers = [p for p in multiprocessing.active_children() if p not in others]
+        results = pool.imap_unordered(function, tasks)
+        for _ in range(len(tasks)):
+            while True:
+                dead = [p for p in workers if p.exitcode is not None]
+                if dead:
+                    raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
+                                             f"(exit code {dead[0].exitcode}; killed for lack of memory?); try "
+                                             "fewer workers")
+                try:
+                    result = results.next(timeout=POLL_S)
+                    break
+                except multiprocessing.TimeoutError:
+                    continue
             yield result
-        done = True
-    finally:
-        if not done:  # an error, an interrupt or an abandoned loop: the work still running is not wanted
-            _stop_workers(pool)
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """Terminate ``pool``'s workers now, busy or not (``shutdown`` would let running tasks finish)."""
-    if hasattr(pool, "terminate_workers"):  # Python 3.14
-        pool.terminate_workers()
-        return
-    for process in list((getattr(pool, "_processes", None) or {}).values()):  # earlier: no public way
-        process.terminate()
 
 
 class ForkedProcessError(CoreError):

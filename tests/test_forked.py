@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from core.brdf.merl import MerlFormatError
 from core.forked import ForkedProcessError, forked_call, forked_map, worker_count
 
 _STATE: dict = {}
@@ -131,9 +132,22 @@ def test_forked_map_raises_when_a_worker_dies_instead_of_waiting_for_ever():
     assert _STATE == {}
 
 
+def _bad_merl(path):
+    raise MerlFormatError(path, "too short")
+
+
+@needs_fork
+def test_forked_map_raises_a_workers_core_error_with_its_message():
+    # An error whose constructor takes its own arguments pickles too (a Pool's result thread would
+    # otherwise die unpickling it, and the map wait for ever).
+    with pytest.raises(MerlFormatError, match="a.binary: too short"):
+        _with_alarm(30, lambda: list(forked_map(_bad_merl, ["a.binary", "b.binary"], 2, _STATE)))
+
+
 @needs_fork
 def test_forked_map_abandoned_stops_its_busy_workers():
     # Taking the first result and leaving: the workers still sleeping 60 s are stopped, not waited for.
+    others = set(multiprocessing.active_children())
     started = time.monotonic()
 
     def first():
@@ -144,4 +158,4 @@ def test_forked_map_abandoned_stops_its_busy_workers():
 
     assert _with_alarm(30, first) == 0
     assert time.monotonic() - started < 20
-    assert not multiprocessing.active_children()
+    assert set(multiprocessing.active_children()) <= others

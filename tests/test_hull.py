@@ -380,6 +380,9 @@ def test_combine_tables():
     np.testing.assert_allclose(out, expected, rtol=1e-6)
     np.testing.assert_array_equal(combine_tables(tables, idx, w, batch=1), out)  # batches change nothing
     assert combine_tables(tables, idx[:0], w[:0]).shape == (0, 4, 3)
+    for batch in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="batch"):
+            combine_tables(tables, idx, w, batch=batch)
     coeffs = rng.standard_normal((6, 15))  # works the same on coefficient vectors
     np.testing.assert_allclose(combine_tables(coeffs, idx, w)[0], w[0] @ coeffs[idx[0]])
     with pytest.raises(ValueError, match="convex"):

@@ -25,7 +25,7 @@ import addon_utils  # after bpy, which puts Blender's modules on the path
 
 import blender_helpers as bh
 
-zip_path, functionals_path, root = sys.argv[1:4]
+zip_path, functionals_path, root, old_functionals_path = sys.argv[1:5]
 recorder = bh.Steps()
 result, step = recorder.result, recorder.step
 
@@ -68,6 +68,7 @@ try:
     module_name = bh.install_extension(zip_path, repo_module="pm_principled")
     principled = sys.modules[module_name + ".addon.principled.sliders"]  # the slider solve, timed
     ATTRIBUTES = sys.modules[module_name + ".core.perception.ratings"].ATTRIBUTES
+    LABELS = sys.modules[module_name + ".core.perception.ratings"].ATTRIBUTE_LABELS
     mat = bpy.data.materials.new("PM Principled")  # Blender 5.0: a Principled BSDF wired to the output
     if mat.node_tree is None:  # Blender 4.5 creates materials without a node tree
         mat.use_nodes = True
@@ -152,11 +153,52 @@ def _():
             "after": props_state(mat)}
 
 
+@step("several_set")
+def _():
+    # Sliders set to far values: the status names every set slider the solve missed, not only the last.
+    use(mat)
+    bpy.ops.appearance.principled_enable(filepath=functionals_path)
+    p = mat.perceptual_principled
+    for name, value in (("glossy", 1.0), ("metallic", 0.0), ("rough", 1.0), ("bright", 0.0)):
+        setattr(p, name, value)
+    return {"props": props_state(mat), "labels": {a: LABELS[a] for a in ("glossy", "metallic", "rough", "bright")}}
+
+
+@step("failed_solve")
+def _():
+    # A solve that fails says so in the status and leaves its slider unset (not a target later).
+    use(mat)
+    bpy.ops.appearance.principled_enable(filepath=functionals_path)
+    p = mat.perceptual_principled
+    space = principled.space_for(p)
+
+    def broken(*args, **kwargs):
+        raise ValueError("solver broke")
+
+    space.edit = broken
+    try:
+        p.soft = 0.9
+    finally:
+        del space.edit
+    return {"targeted": list(p.targeted), "status": p.status}
+
+
 @step("enabled_draw")
 def _():
     context = types.SimpleNamespace(material=mat, active_object=obj)
     return {"viewport": bh.draw_panel(bpy.types.APPEARANCE_PT_principled, bpy.context),
             "material": bh.draw_panel(bpy.types.APPEARANCE_PT_principled_material, context)}
+
+
+@step("old_recipe_draw")
+def _():
+    # Functionals fitted by an earlier version's recipe still drive the sliders, and the panel says so.
+    use(mat)
+    returned = bpy.ops.appearance.principled_enable(filepath=old_functionals_path)
+    drawn = bh.draw_panel(bpy.types.APPEARANCE_PT_principled, bpy.context)
+    bpy.ops.appearance.principled_enable(filepath=functionals_path)
+    return {"returned": sorted(returned), "drawn": drawn,
+            "current": bh.draw_panel(bpy.types.APPEARANCE_PT_principled, bpy.context)}
 
 
 @step("node_added")
@@ -211,16 +253,20 @@ def functionals_file(synthetic_space, tmp_path_factory):
     """Principled functionals fitted to the synthetic space's library, saved for the subprocess."""
     from core.edit.analytic import build_from_space
 
-    path = tmp_path_factory.mktemp("principled") / "synthetic-principled.npz"
-    build_from_space(synthetic_space, n_cells=300).save(path)
-    return path
+    folder = tmp_path_factory.mktemp("principled")
+    result = build_from_space(synthetic_space, n_cells=300)
+    result.save(folder / "synthetic-principled.npz")
+    del result.provenance["functionals"]  # as an earlier version wrote them: no recipe named
+    result.save(folder / "synthetic-principled-old.npz")
+    return folder / "synthetic-principled.npz"
 
 
 @pytest.fixture(scope="module")
 def run(extension_zip, functionals_file, tmp_path_factory):
     root = tmp_path_factory.mktemp("bpy_principled")
+    old = functionals_file.with_name("synthetic-principled-old.npz")
     result = blender_helpers.run_bpy_script(SCRIPT, root, str(extension_zip), str(functionals_file), str(root),
-                                            timeout=120)
+                                            str(old), timeout=120)
     if "setup" in result["errors"]:
         pytest.fail("setup failed:\n" + result["errors"]["setup"] + result["_stderr"][-3000:], pytrace=False)
     return result
@@ -295,6 +341,22 @@ def test_a_change_to_the_node_by_hand_starts_the_edit_again_there(run):
     assert max(colour) == pytest.approx(colour[1]) and colour[1] > 2 * colour[0]
 
 
+def test_the_status_names_every_set_slider_missed(run):
+    s = outcome(run, "several_set")
+    props = s["props"]
+    names = list(props["sliders"])
+    for name, label in s["labels"].items():
+        predicted, target = props["predicted"][names.index(name)], props["sliders"][name]
+        assert target in (0.0, 1.0)  # a set slider shows its target
+        assert (f"{label} {predicted:.2f} (set {target:.2f})" in props["status"]) == (abs(predicted - target) >= 0.02)
+    assert props["status"].startswith("As far as a Principled BSDF goes: ")  # four far targets: some missed
+
+
+def test_a_failed_solve_leaves_its_slider_unset(run):
+    s = outcome(run, "failed_solve")
+    assert not any(s["targeted"]) and "solver broke" in s["status"]
+
+
 def test_slider_is_fast_enough_to_be_synchronous(run):
     s = outcome(run, "slider")
     assert max(s["latencies"]) < 0.1, s["latencies"]
@@ -308,6 +370,13 @@ def test_panels_draw(run):
         props = [args[1] for _, m, args, _ in calls if m == "prop"]
         assert {"metallic", "glossy", "reftint", "metallic_input", "roughness_input", "base_color"} <= set(props)
         assert "Attributes predicted from the active space's scores" in labels(calls)
+
+
+def test_functionals_of_an_earlier_recipe_drive_the_sliders_and_are_named(run):
+    s = outcome(run, "old_recipe_draw")
+    assert s["returned"] == ["FINISHED"]
+    assert any("earlier version" in str(text) for text in labels(s["drawn"]))
+    assert not any("earlier version" in str(text) for text in labels(s["current"]))
 
 
 def test_missing_principled_node_is_added(run):

@@ -111,16 +111,21 @@ def on_slider(material, name: str) -> None:
     # Solved from the start with every slider set since as a target, as the main edit is: a slider
     # value gives one set of parameters, whatever the path to it (solving from the last result drifted
     # up to 0.63 in a parameter over 100 back-and-forth cycles on the built-in space's functionals).
-    flags = list(props.targeted)
+    targets = {**targets_of(props), name: float(getattr(props, name))}
+    params = space.edit(start_of(props), targets)
+    flags = list(props.targeted)  # only once solved: a failed solve leaves no slider set
     flags[ATTRIBUTES.index(name)] = True
     props.targeted = flags
-    target = getattr(props, name)
-    targets = targets_of(props)
-    params = space.edit(start_of(props), targets)
     values = _store(props, space, params, keep=targets)
     write_node(node, space, params)
     last_latency_s = time.perf_counter() - started
-    miss = abs(values.get(name, target) - target)
     props.status = (("The node was changed by hand: the sliders start again from it. " if restarted else "")
-                    + (f"{ATTRIBUTE_LABELS[name]}: reached" if miss < 0.02 else
-                       f"{ATTRIBUTE_LABELS[name]}: {values.get(name, 0.0):.2f} is as far as a Principled BSDF goes"))
+                    + _outcome(name, targets, values))
+
+
+def _outcome(name: str, targets: dict[str, float], values: dict[str, float]) -> str:
+    """The status of a solve for slider ``name``: reached, or every set slider missed and where it ended."""
+    missed = [f"{ATTRIBUTE_LABELS[a]} {values.get(a, 0.0):.2f} (set {t:.2f})" for a, t in targets.items()
+              if abs(values.get(a, t) - t) >= 0.02]
+    return (f"{ATTRIBUTE_LABELS[name]}: reached" if not missed else
+            "As far as a Principled BSDF goes: " + ", ".join(missed))

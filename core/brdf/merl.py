@@ -43,6 +43,9 @@ class MerlFormatError(CoreError, ValueError):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
 
+    def __reduce__(self):  # rebuilt from its own arguments: raised in a forked worker, it comes back whole
+        return type(self), (self.path, self.problem)
+
 
 @dataclass(frozen=True)
 class MerlTable:

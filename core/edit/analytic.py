@@ -27,8 +27,9 @@ in [0, 1]. Chromaticity stays out, as in the paper's PC space (Sec. 5.1: functio
 reflectance, colour is edited apart): an edit rescales the colour, so its hue and saturation are kept.
 
 :class:`ParameterSpace` (and :class:`PrincipledSpace`) evaluates and inverts these functionals inside the
-box of fitted feature ranges, reusing the sliders' solve (:func:`core.edit.inverse.solve_continued`) with the
-box as a :class:`core.space.hull.Hull`, so an ordinary Principled BSDF can be driven by perceptual sliders without baking a BRDF.
+box of fitted feature ranges, reusing the sliders' solve (:func:`core.edit.inverse.solve_continued`) with
+the box as a :class:`core.space.hull.Hull`, so an ordinary Principled BSDF can be driven by perceptual
+sliders without baking a BRDF.
 
 Never imports bpy.
 """
@@ -574,7 +575,8 @@ class AnalyticFunctionals:
     """The artefact: one :class:`ParameterSpace` per model, the CV table, stimuli and provenance.
 
     ``cv_table`` maps attribute -> {"pc", "beckmann", "principled"} 5-fold CV MSE (squared score units)
-    of the chosen hyperparameters, all fitted with the same grids and folds on the same scores.
+    of the chosen hyperparameters, all fitted with the same grids, folds and recipe on the same scores
+    (by :func:`build_from_space`, the "pc" column is the space's own, fitted by the recipe it records).
     """
 
     spaces: dict[str, ParameterSpace]
@@ -729,6 +731,9 @@ def format_table(result: AnalyticFunctionals) -> str:
     means = [np.mean([r[k] for r in result.cv_table.values()]) for k in ["pc", *models]]
     lines.append(f"{'mean':<10} {means[0]:9.4f} " + " ".join(f"{v:10.4f}" for v in means[1:])
                  + f" {np.mean(list(TABLE1_MSE.values())):8.4f}")
+    recipe = result.provenance.get("functionals")
+    lines.append(f"functionals fitted by the recipe {recipe} (Table 1: the authors', normalised activations at the "
+                 "least CV MSE)" if recipe else "functionals fitted by the authors' recipe (an earlier version)")
     for m in models:
         s = result.spaces[m]
         box = ", ".join(f"{n} {lo:.2f}..{hi:.2f}" for n, lo, hi in zip(s.model.feature_names, s.box_lo, s.box_hi))
