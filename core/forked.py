@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import pickle
 import traceback
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 
 from .errors import CoreError
 
@@ -30,7 +33,9 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
     the ``fork`` start method (Linux), in a pool of forked processes; otherwise in this process, in
     order. A function whose result depends on its task alone gives the same results either way. A
     task's error is raised here; a worker that dies (killed for lack of memory, say) raises
-    :class:`ForkedProcessError` instead of leaving the caller waiting for its result.
+    :class:`ForkedProcessError` instead of leaving the caller waiting for its result. Closed early,
+    the map cancels the tasks not yet handed to a worker; keep it in a ``for`` loop or
+    ``contextlib.closing`` so that an error closes it at once.
     """
     state.update(inherited)
     try:
@@ -43,31 +48,42 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
         state.clear()
 
 
-#: Seconds between checks that every worker of :func:`forked_map` is alive, while waiting for a result.
-POLL_S = 0.5
-
-
 def _pool_map(function: Callable, tasks: Sequence, n: int) -> Iterator:
-    """:func:`forked_map`'s pool: ``n`` forked workers, results as they finish; every worker stopped after."""
-    others = set(multiprocessing.active_children())
-    with multiprocessing.get_context("fork").Pool(n) as pool:  # its exit terminates the workers
-        # A Pool replaces a worker that dies and waits for ever for the task it held, so its first
-        # workers are watched (a Pool's workers never exit on their own unless maxtasksperchild is set).
-        workers = [p for p in multiprocessing.active_children() if p not in others]
-        results = pool.imap_unordered(function, tasks)
-        for _ in range(len(tasks)):
-            while True:
-                dead = [p for p in workers if p.exitcode is not None]
-                if dead:
-                    raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
-                                             f"(exit code {dead[0].exitcode}; killed for lack of memory?); try "
-                                             "fewer workers")
-                try:
-                    result = results.next(timeout=POLL_S)
-                    break
-                except multiprocessing.TimeoutError:
-                    continue
+    """:func:`forked_map`'s pool: ``n`` forked workers, results as they finish.
+
+    Left early (an error, an interrupt, an abandoned loop), the tasks not yet begun are cancelled and
+    those running finish first; a Ctrl-C at a terminal reaches the workers too and stops them.
+    """
+    # concurrent.futures, not multiprocessing.Pool: a Pool replaces a worker that dies and waits for
+    # ever for the task it held, and its terminate() can hang on a result a worker it kills was halfway
+    # through sending. An executor fails the tasks instead (BrokenProcessPool), and is never made to
+    # kill a worker here, for the same reason.
+    pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"))
+    try:
+        futures = [pool.submit(_checked, function, task) for task in tasks]
+        for future in as_completed(futures):
+            try:
+                result = future.result()
+            except BrokenProcessPool as exc:
+                raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
+                                         f"({exc}; killed for lack of memory?): try fewer workers") from exc
             yield result
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _checked(function: Callable, task):
+    """``function(task)`` in a worker. An error that would not unpickle in the caller (the pool would take it
+    for a dead worker) comes back as a :class:`ForkedProcessError` naming it."""
+    try:
+        return function(task)
+    except Exception as exc:
+        try:
+            pickle.loads(pickle.dumps(exc))
+        except Exception:
+            raise ForkedProcessError(f"{type(exc).__name__} in a forked process computing {_name(function)}: "
+                                     f"{exc}") from None
+        raise
 
 
 class ForkedProcessError(CoreError):

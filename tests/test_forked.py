@@ -4,6 +4,7 @@ import multiprocessing
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,8 +106,9 @@ def _dies_on_three(i):
     return i
 
 
-def _sleeps_unless_first(i):
-    time.sleep(0 if i == 0 else 60)
+def _marks_after_a_while(i):
+    time.sleep(0.0 if i == 0 else 0.5)
+    (Path(_STATE["folder"]) / str(i)).touch()  # the task ran to its end
     return i
 
 
@@ -140,22 +142,40 @@ def _bad_merl(path):
 def test_forked_map_raises_a_workers_core_error_with_its_message():
     # An error whose constructor takes its own arguments pickles too (a Pool's result thread would
     # otherwise die unpickling it, and the map wait for ever).
-    with pytest.raises(MerlFormatError, match="a.binary: too short"):
+    with pytest.raises(MerlFormatError, match="[ab].binary: too short"):  # whichever task ends first
         _with_alarm(30, lambda: list(forked_map(_bad_merl, ["a.binary", "b.binary"], 2, _STATE)))
 
 
 @needs_fork
-def test_forked_map_abandoned_stops_its_busy_workers():
-    # Taking the first result and leaving: the workers still sleeping 60 s are stopped, not waited for.
+def test_forked_map_left_early_cancels_the_tasks_not_begun(tmp_path):
+    # Taking the first result and leaving: the running tasks finish (a worker is never killed mid-send,
+    # which can hang the pool), the others are cancelled, and no worker is left behind.
     others = set(multiprocessing.active_children())
-    started = time.monotonic()
 
     def first():
-        results = forked_map(_sleeps_unless_first, range(3), 3, _STATE)
+        results = forked_map(_marks_after_a_while, range(20), 2, _STATE, folder=str(tmp_path))
         value = next(results)
         results.close()
         return value
 
     assert _with_alarm(30, first) == 0
-    assert time.monotonic() - started < 20
-    assert set(multiprocessing.active_children()) <= others
+    # The first, the one running beside it, and those already handed to the workers' queue (it holds a
+    # call more than there are workers, refilled as they take them): never the 20.
+    assert 1 <= len(list(tmp_path.iterdir())) <= 6
+    assert set(multiprocessing.active_children()) <= others and _STATE == {}
+
+
+class _TwoPartError(Exception):
+    def __init__(self, path, problem):  # not rebuilt from its args: does not unpickle
+        super().__init__(f"{path}: {problem}")
+
+
+def _raises_two_part(i):
+    raise _TwoPartError(f"file{i}", "broken")
+
+
+@needs_fork
+def test_forked_map_raises_an_error_that_would_not_unpickle_instead_of_hanging():
+    with pytest.raises(ForkedProcessError, match="_TwoPartError in a forked process computing _raises_two_part: "
+                                                 "file[01]: broken"):
+        _with_alarm(30, lambda: list(forked_map(_raises_two_part, range(2), 2, _STATE)))

@@ -380,7 +380,7 @@ def test_combine_tables():
     np.testing.assert_allclose(out, expected, rtol=1e-6)
     np.testing.assert_array_equal(combine_tables(tables, idx, w, batch=1), out)  # batches change nothing
     assert combine_tables(tables, idx[:0], w[:0]).shape == (0, 4, 3)
-    for batch in (0, -1, 2.5):
+    for batch in (0, -1, 2.5, 2.0, float('nan')):
         with pytest.raises(ValueError, match="batch"):
             combine_tables(tables, idx, w, batch=batch)
     coeffs = rng.standard_normal((6, 15))  # works the same on coefficient vectors

@@ -164,6 +164,19 @@ def _():
     return {"props": props_state(mat), "labels": {a: LABELS[a] for a in ("glossy", "metallic", "rough", "bright")}}
 
 
+@step("clipped_start")
+def _():
+    # A node at Roughness 0 starts at the model's least roughness: not a change by hand at the first move.
+    use(mat)
+    node = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    node.inputs["Roughness"].default_value = 0.0
+    bpy.ops.appearance.principled_enable(filepath=functionals_path)
+    p = mat.perceptual_principled
+    node.name = "PM Renamed"
+    p.glossy = min(1.0, p.glossy + 0.05)
+    return {"status": p.status, "node_name": p.node_name, "roughness": p.roughness_input}
+
+
 @step("failed_solve")
 def _():
     # A solve that fails says so in the status and leaves its slider unset (not a target later).
@@ -349,7 +362,14 @@ def test_the_status_names_every_set_slider_missed(run):
         predicted, target = props["predicted"][names.index(name)], props["sliders"][name]
         assert target in (0.0, 1.0)  # a set slider shows its target
         assert (f"{label} {predicted:.2f} (set {target:.2f})" in props["status"]) == (abs(predicted - target) >= 0.02)
-    assert props["status"].startswith("As far as a Principled BSDF goes: ")  # four far targets: some missed
+    assert props["status"].startswith("As far as a Principled BSDF goes:\n")  # four far targets: some missed
+    assert len(props["status"].splitlines()) <= 1 + 4  # short lines for the sidebar, the missed ones first
+
+
+def test_a_value_clipped_on_enable_is_not_a_change_by_hand_and_a_rename_is_followed(run):
+    s = outcome(run, "clipped_start")
+    assert not s["status"].startswith("The node was changed by hand"), s["status"]
+    assert s["node_name"] == "PM Renamed"
 
 
 def test_a_failed_solve_leaves_its_slider_unset(run):

@@ -12,8 +12,9 @@ the 14 sliders, the parameters the edit began with (the start: base colour, meta
 specular), the sliders set since (the targets), the parameters last solved to, the attribute values
 those are predicted to have, the node being driven and the functionals file
 (:class:`core.edit.analytic.AnalyticFunctionals`). Enabling (or its refresh button) starts the edit
-again at the node's current values; so does a slider moved after the artist changed the node by hand
-(the change is kept, never undone by the sliders).
+again at the node's current values; so does a slider moved after the artist changed the node's Base
+Color, Metallic, Roughness or Specular IOR Level by hand (the change is kept, not undone by the
+sliders). The sliders set IOR to 1.5, the value their model of the Principled BSDF assumes.
 
 :class:`.operators.APPEARANCE_OT_principled_enable` finds the material's Principled BSDF (the one feeding
 the active Material Output, else the first; with none, one is added and wired to an unlinked output;

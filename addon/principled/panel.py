@@ -6,10 +6,8 @@ from __future__ import annotations
 from bpy.types import Panel
 
 from ...core.perception.ratings import ATTRIBUTE_LABELS
-from ...core.space.control import outdated_functionals
 from .. import session
 from ..properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
-from .space import space_for
 
 
 def draw_principled(layout, context) -> None:
@@ -29,17 +27,17 @@ def draw_principled(layout, context) -> None:
     box = layout.box()
     box.label(text="Attributes predicted from the active space's scores", icon='INFO')
     box.label(text=f"Fitted to the library of: {props.source_label}")
-    space = space_for(props)
-    if space is not None and outdated_functionals(space.provenance or {}):
+    if props.outdated_recipe:
         # Such a file is kept and still drives the sliders; only the artist decides to fit it again.
-        box.label(text="Fitted by an earlier version, whose sliders move less evenly:", icon='ERROR')
-        box.label(text="refresh to fit the built-in space's again, or refit your file (analytic-functionals)")
+        box.label(text="Fitted by an earlier version:", icon='ERROR')
+        box.label(text="its sliders move less evenly.")
+        box.label(text="Refresh, or refit your file")
     row = layout.row(align=True)
     row.label(text=f"Node: {props.node_name}", icon='NODE')
     row.operator("appearance.principled_enable", text="", icon='FILE_REFRESH')
     row.operator("appearance.principled_disable", text="", icon='X')
-    if props.status:
-        layout.label(text=props.status)
+    for line in props.status.splitlines():
+        layout.label(text=line)
     for heading, names in ATTRIBUTE_GROUPS:
         col = layout.column(align=True)
         col.label(text=heading)

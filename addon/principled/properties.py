@@ -61,7 +61,9 @@ class PerceptualPrincipledProperties(PropertyGroup):
                                  description="Sliders the artist has set since the edit began (the targets)")
     predicted: FloatVectorProperty(name="Predicted", size=len(ATTRIBUTES), options=set(),
                                    description="Attributes predicted for the solved parameters")
-    status: StringProperty(name="Status", options=set(), description="Last message of the sliders")
+    status: StringProperty(name="Status", options=set(), description="Last message of the sliders (lines)")
+    outdated_recipe: BoolProperty(name="Earlier Recipe", default=False, options=set(),
+                                  description="The functionals were fitted by an earlier version's recipe")
 
     # The 14 sliders are named by the attribute keys ("metallic" is the *attribute*; the node's
     # Metallic input is ``metallic_input``).

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from ...core.perception.ratings import ATTRIBUTE_LABELS, ATTRIBUTES
+from ...core.space.control import outdated_functionals
 from .node import driven, read_params, write_node
 from .space import load_functionals, space_for
 
@@ -33,16 +36,19 @@ def _start_here(props, params: dict) -> None:
     props.has_start = True
 
 
+def node_params(node, space) -> dict:
+    """``node``'s parameters, clipped into the model's bounds (a Roughness of 0 reads as its least, 0.05)."""
+    return space.model.to_dict(space.model.from_dict(read_params(node)))
+
+
 def _hand_edited(node, props, space) -> dict | None:
-    """The node's parameters (clipped into the model's bounds) when they are not those the sliders last
-    wrote -- the artist changed the node by hand -- else None."""
-    current = read_params(node)
-    written = params_of(props)
-    # Node sockets and properties are both float32, so untouched values are equal; 1e-5 is far below
-    # any change by hand.
-    changed = any(abs(a - b) > 1e-5 for a, b in zip(current["base_color"], written["base_color"])) or \
-        any(abs(current[k] - written[k]) > 1e-5 for k in ("metallic", "roughness", "specular"))
-    return space.model.to_dict(space.model.from_dict(current)) if changed else None
+    """The node's parameters (:func:`node_params`) when they are not those the sliders last stored --
+    the artist changed the node by hand -- else None."""
+    current = space.model.from_dict(node_params(node, space))
+    # Node sockets and properties are both float32, so untouched values agree far within 1e-5, and a
+    # value clipped on enable (a Roughness of 0) compares as its clipped self.
+    changed = np.max(np.abs(current - space.model.from_dict(params_of(props)))) > 1e-5
+    return space.model.to_dict(current) if changed else None
 
 
 def targets_of(props) -> dict[str, float]:
@@ -72,7 +78,7 @@ def bind(material, node, path) -> dict:
     """Enable ``material``: read ``node``'s params, load the functionals at ``path``, set the sliders."""
     props = material.perceptual_principled
     space = load_functionals(path)
-    params = space.model.to_dict(space.model.from_dict(read_params(node)))  # clipped into the model's bounds
+    params = node_params(node, space)
     props.functionals_path = str(path)
     props.node_name = node.name
     provenance = space.provenance or {}
@@ -81,6 +87,7 @@ def bind(material, node, path) -> dict:
     source = str(provenance.get("source", "unknown source")).removeprefix("library of ")
     scores = {"human": "rated by people", "predicted": "predicted"}.get(provenance.get("scores"), "unknown scores")
     props.source_label = f"{source.partition(' (')[0]} ({scores})"
+    props.outdated_recipe = outdated_functionals(provenance)
     _start_here(props, params)
     _store(props, space, params)
     props.enabled = True
@@ -103,6 +110,10 @@ def on_slider(material, name: str) -> None:
         props.status = ("The functionals file is missing: click Enable again" if space is None
                         else "The Principled BSDF node is gone: click Enable again")
         return
+    if node.name != props.node_name:  # renamed, or another Principled BSDF found in its place
+        props.node_name = node.name
+    if props.outdated_recipe != outdated_functionals(space.provenance or {}):  # enabled by an earlier version
+        props.outdated_recipe = not props.outdated_recipe
     restarted = _hand_edited(node, props, space)
     if restarted is not None:  # the artist's own change to the node is kept: the edit begins there
         _start_here(props, restarted)
@@ -119,13 +130,21 @@ def on_slider(material, name: str) -> None:
     values = _store(props, space, params, keep=targets)
     write_node(node, space, params)
     last_latency_s = time.perf_counter() - started
-    props.status = (("The node was changed by hand: the sliders start again from it. " if restarted else "")
-                    + _outcome(name, targets, values))
+    props.status = ("The node was changed by hand:\nthe sliders start again from it\n" if restarted else "") \
+        + _outcome(name, targets, values)
+
+
+#: Set sliders the status lists one per line before it says how many more it missed.
+STATUS_MISSED_LINES = 4
 
 
 def _outcome(name: str, targets: dict[str, float], values: dict[str, float]) -> str:
-    """The status of a solve for slider ``name``: reached, or every set slider missed and where it ended."""
+    """The status of a solve for slider ``name``, in lines short enough for the sidebar: reached, or
+    every set slider missed and where it ended."""
     missed = [f"{ATTRIBUTE_LABELS[a]} {values.get(a, 0.0):.2f} (set {t:.2f})" for a, t in targets.items()
               if abs(values.get(a, t) - t) >= 0.02]
-    return (f"{ATTRIBUTE_LABELS[name]}: reached" if not missed else
-            "As far as a Principled BSDF goes: " + ", ".join(missed))
+    if not missed:
+        return f"{ATTRIBUTE_LABELS[name]}: reached"
+    more = len(missed) - STATUS_MISSED_LINES
+    shown = missed[:STATUS_MISSED_LINES] + ([f"and {more} more"] if more > 0 else [])
+    return "\n".join(["As far as a Principled BSDF goes:", *shown])

@@ -48,7 +48,7 @@ from ..brdf import colour
 from ..brdf.analytic import microfacet_d, smith_g2
 from ..artifact import ArtifactError, load_npz, save_npz
 from ..space.control import coordinates
-from ..perception.functionals import DEFAULT_N_CENTERS, SLIDER_RECIPE, AttributeFunctionals
+from ..perception.functionals import DEFAULT_N_CENTERS, PAPER_RECIPE, SLIDER_RECIPE, AttributeFunctionals
 from ..brdf.grid import merl_grid
 from ..space.hull import Hull, combine_tables, convex_combination_of_nearest
 from .inverse import StackedFunctionals, solve_continued
@@ -706,7 +706,8 @@ def build_from_space(space, n_cells: int = N_FIT_CELLS, log=None) -> AnalyticFun
     x = coordinates(space.basis.to_lab(space.library_coefficients))
     scores = space.mos_values(x)
     provenance = {"scores": space.score_kind, "source": f"library of {space.label}", "fit_cells": len(geom.cells),
-                  "metric": "log-relative", "functionals": dict(SLIDER_RECIPE)}
+                  "metric": "log-relative", "functionals": dict(SLIDER_RECIPE),
+                  "pc_functionals": (space.provenance or {}).get("functionals", dict(PAPER_RECIPE))}
     spaces = {n: fit_parameter_space(n, values, geom, scores, space.attributes, provenance=provenance, log=log)
               for n in MODELS}
     table = {a: {"pc": float(space.functionals.cv_mse_[k]), **{n: float(s.functionals.cv_mse_[k])
@@ -734,6 +735,9 @@ def format_table(result: AnalyticFunctionals) -> str:
     recipe = result.provenance.get("functionals")
     lines.append(f"functionals fitted by the recipe {recipe} (Table 1: the authors', normalised activations at the "
                  "least CV MSE)" if recipe else "functionals fitted by the authors' recipe (an earlier version)")
+    pc = result.provenance.get("pc_functionals", recipe)
+    if pc != recipe:
+        lines.append(f"the PC space's column: its own functionals, fitted by the recipe {pc}")
     for m in models:
         s = result.spaces[m]
         box = ", ".join(f"{n} {lo:.2f}..{hi:.2f}" for n, lo, hi in zip(s.model.feature_names, s.box_lo, s.box_hi))

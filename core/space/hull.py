@@ -379,7 +379,7 @@ def combine_tables(tables, indices, weights, tol: float = 1e-6, batch: int = 20)
         raise ValueError(f"indices must be integers in 0..{len(tables) - 1} (rows of tables)")
     if not np.all(np.isfinite(weights)) or np.any(weights < -tol) or np.any(np.abs(weights.sum(axis=1) - 1) > tol):
         raise ValueError("weights must be convex: non-negative and each row summing to 1")
-    if int(batch) != batch or batch < 1:
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
         raise ValueError(f"batch must be a positive integer (rows mixed at a time), got {batch!r}")
     dtype = tables.dtype if tables.dtype.kind == "f" else np.float64
     w = weights.astype(dtype).reshape(*weights.shape, *(1,) * (tables.ndim - 1))

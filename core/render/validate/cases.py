@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -76,9 +77,10 @@ def merl_cases(space, names=None, log=None, workers: int = 0) -> list[MaterialCa
     cases are the same whichever process fitted them.
     """
     names = list(space.training_names_) if names is None else list(names)
-    results = forked_map(_fit_case, range(len(names)), workers, _FIT_STATE,
-                         space=space, basis=BakeBasis.for_space(space), names=names)
-    fitted = dict(_logged(results, names, log))
+    # Closed at once on an error: a map left open would keep its queued fits running.
+    with closing(forked_map(_fit_case, range(len(names)), workers, _FIT_STATE,
+                            space=space, basis=BakeBasis.for_space(space), names=names)) as results:
+        fitted = dict(_logged(results, names, log))
     cases = []
     for k, name in enumerate(names):
         bake, principled, info = fitted[k]
