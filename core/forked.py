@@ -51,13 +51,13 @@ def forked_map(function: Callable, tasks: Sequence, workers: int | None, state: 
 def _pool_map(function: Callable, tasks: Sequence, n: int) -> Iterator:
     """:func:`forked_map`'s pool: ``n`` forked workers, results as they finish.
 
-    Left early (an error, an interrupt, an abandoned loop), the tasks not yet begun are cancelled and
-    those running finish first; a Ctrl-C at a terminal reaches the workers too and stops them.
+    Left early (an error, an abandoned loop), the tasks not yet begun are cancelled and those running
+    finish first; interrupted while it waits (Ctrl-C), it stops the workers at once.
     """
     # concurrent.futures, not multiprocessing.Pool: a Pool replaces a worker that dies and waits for
     # ever for the task it held, and its terminate() can hang on a result a worker it kills was halfway
-    # through sending. An executor fails the tasks instead (BrokenProcessPool), and is never made to
-    # kill a worker here, for the same reason.
+    # through sending. An executor fails the tasks instead (BrokenProcessPool); for the same reason it
+    # kills its workers only when the user interrupts.
     pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"))
     try:
         futures = [pool.submit(_checked, function, task) for task in tasks]
@@ -68,8 +68,21 @@ def _pool_map(function: Callable, tasks: Sequence, n: int) -> Iterator:
                 raise ForkedProcessError(f"a forked process computing {_name(function)} ended without a result "
                                          f"({exc}; killed for lack of memory?): try fewer workers") from exc
             yield result
+    except KeyboardInterrupt:  # the user wants out now: the running tasks are not waited for
+        _stop_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate ``pool``'s workers, busy or not, and wait until they are gone."""
+    # No public way before Python 3.14's terminate_workers (which does not wait for them).
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join()
 
 
 def _checked(function: Callable, task):

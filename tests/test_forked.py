@@ -179,3 +179,28 @@ def test_forked_map_raises_an_error_that_would_not_unpickle_instead_of_hanging()
     with pytest.raises(ForkedProcessError, match="_TwoPartError in a forked process computing _raises_two_part: "
                                                  "file[01]: broken"):
         _with_alarm(30, lambda: list(forked_map(_raises_two_part, range(2), 2, _STATE)))
+
+
+def _sleeps_then_gives(seconds_and_index):
+    time.sleep(seconds_and_index[0])
+    return seconds_and_index[1]
+
+
+@needs_fork
+def test_forked_map_interrupted_stops_its_workers_at_once():
+    # Ctrl-C while waiting for results: the workers sleeping 60 s are stopped, not waited for.
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    others = set(multiprocessing.active_children())
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    started = time.monotonic()
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.5)
+        with pytest.raises(KeyboardInterrupt):
+            list(forked_map(_sleeps_then_gives, [(60, i) for i in range(4)], 2, _STATE))
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert time.monotonic() - started < 20
+    assert set(multiprocessing.active_children()) <= others and _STATE == {}
