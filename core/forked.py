@@ -100,7 +100,8 @@ def _checked(function: Callable, task):
 
 
 class ForkedProcessError(CoreError):
-    """A forked process ended before it gave its result back (killed, e.g. for lack of memory)."""
+    """A forked process ended before it gave its result back (killed, e.g. for lack of memory), or its
+    error could not be sent back as it was (the message names it)."""
 
 
 class _RemoteTraceback(Exception):

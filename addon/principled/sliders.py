@@ -112,8 +112,9 @@ def on_slider(material, name: str) -> None:
         return
     if node.name != props.node_name:  # renamed, or another Principled BSDF found in its place
         props.node_name = node.name
-    if props.outdated_recipe != outdated_functionals(space.provenance or {}):  # enabled by an earlier version
-        props.outdated_recipe = not props.outdated_recipe
+    outdated = outdated_functionals(space.provenance or {})
+    if props.outdated_recipe != outdated:  # enabled by a version that kept no such flag
+        props.outdated_recipe = outdated
     restarted = _hand_edited(node, props, space)
     if restarted is not None:  # the artist's own change to the node is kept: the edit begins there
         _start_here(props, restarted)
