@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     print(f"Principled functionals of {provenance.get('source', 'unknown source')}, fitted by recipe {recipe}: "
           f"{len(starts)} starts, {args.steps} steps per path; drift over {args.cycles} cycles 0.3 <-> 0.8 "
           "(largest parameter change between the first and the last visit of 0.3)", flush=True)
-    modes = (("the panel now: by continuation, every move from the start", contextmanager(lambda: (yield))(), False),
+    modes = (("the panel now: by continuation, every move from the start", nullcontext(), False),
              ("the panel before: one solve, every move from the last result", one_solve(), True))
     for label, context, chained in modes:
         with context:

@@ -14,8 +14,8 @@ from ..upstream.layout import SERRANO, Upstream
 
 def cmd_compare_paper(args) -> int:
     """``compare-paper``: MOS counts, CV MSE beside Table 1, correlations beside Fig. 8; exit code."""
-    from ..space.control import ControlSpace
-    from ..perception.functionals import PAPER_RECIPE, nested_cv_mse
+    from ..space.control import ControlSpace, functionals_recipe
+    from ..perception.functionals import nested_cv_mse
     from ..upstream.published import TABLE1_MSE, fig8_agreement, load_published_L
     from ..perception.ratings import ATTRIBUTES, attribute_correlation, mos_from_surveys
     from ..space.build import stimulus_positions
@@ -35,8 +35,7 @@ def cmd_compare_paper(args) -> int:
     print("fitting nested 5-fold cross-validation (hyperparameters chosen inside each outer fold) ...",
           file=sys.stderr, flush=True)
     f = space.functionals
-    # The recipe the space was fitted by (spaces built before their provenance named it: the authors').
-    recipe = space.provenance.get("functionals", PAPER_RECIPE)
+    recipe = functionals_recipe(space.provenance)  # the recipe the space was fitted by
     nested = nested_cv_mse(positions, mos.scores, betas=f.betas, ridges=f.ridges, n_centers=f.n_centers, **recipe)
     print(f"\n{'attribute':<10} {'CV MSE':>8} {'nested':>8} {'Table 1':>8}")
     for attribute, cv, nest in zip(ATTRIBUTES, f.cv_mse_, nested):

@@ -47,8 +47,8 @@ from threadpoolctl import threadpool_limits
 from ..brdf import colour
 from ..brdf.analytic import microfacet_d, smith_g2
 from ..artifact import ArtifactError, load_npz, save_npz
-from ..space.control import coordinates
-from ..perception.functionals import DEFAULT_N_CENTERS, PAPER_RECIPE, SLIDER_RECIPE, AttributeFunctionals
+from ..space.control import coordinates, functionals_recipe
+from ..perception.functionals import DEFAULT_N_CENTERS, SLIDER_RECIPE, AttributeFunctionals
 from ..brdf.grid import merl_grid
 from ..space.hull import Hull, combine_tables, convex_combination_of_nearest
 from .inverse import StackedFunctionals, solve_continued
@@ -707,7 +707,7 @@ def build_from_space(space, n_cells: int = N_FIT_CELLS, log=None) -> AnalyticFun
     scores = space.mos_values(x)
     provenance = {"scores": space.score_kind, "source": f"library of {space.label}", "fit_cells": len(geom.cells),
                   "metric": "log-relative", "functionals": dict(SLIDER_RECIPE),
-                  "pc_functionals": (space.provenance or {}).get("functionals", dict(PAPER_RECIPE))}
+                  "pc_functionals": functionals_recipe(space.provenance)}
     spaces = {n: fit_parameter_space(n, values, geom, scores, space.attributes, provenance=provenance, log=log)
               for n in MODELS}
     table = {a: {"pc": float(space.functionals.cv_mse_[k]), **{n: float(s.functionals.cv_mse_[k])

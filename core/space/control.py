@@ -61,12 +61,19 @@ def hull_range(functionals: AttributeFunctionals, hull: Hull, seed: int = 0,
     return values.min(axis=0), values.max(axis=0)
 
 
+def functionals_recipe(provenance) -> dict:
+    """The recipe an artefact of this ``provenance`` (its header's) fitted its functionals by, as keyword
+    arguments of :class:`~core.perception.functionals.AttributeFunctionals`: the one it names, else the
+    authors' (:data:`~core.perception.functionals.PAPER_RECIPE`), as every build before recipes were named."""
+    recipe = provenance.get("functionals") if isinstance(provenance, dict) else None
+    return dict(PAPER_RECIPE if recipe is None else recipe)
+
+
 def outdated_functionals(provenance) -> bool:
-    """Whether a space of this ``provenance`` (its header's) fitted its functionals otherwise than this
-    version's builds do (:data:`~core.perception.functionals.SLIDER_RECIPE`): by the authors' recipe,
-    as every space built before its provenance named one did, whose sliders move less evenly."""
-    recipe = provenance.get("functionals", PAPER_RECIPE) if isinstance(provenance, dict) else PAPER_RECIPE
-    return recipe != dict(SLIDER_RECIPE)
+    """Whether an artefact of this ``provenance`` fitted its functionals otherwise than this version's
+    builds do (:data:`~core.perception.functionals.SLIDER_RECIPE`; see :func:`functionals_recipe`): by
+    the authors' recipe, whose sliders move less evenly."""
+    return functionals_recipe(provenance) != dict(SLIDER_RECIPE)
 
 
 @dataclass
