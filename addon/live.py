@@ -302,6 +302,31 @@ def update(material, loaded, look: bool = True) -> bool:
     return bool(moved)
 
 
+def release(material, loaded, name: str) -> bool:
+    """Let the slider of attribute ``name`` follow the solve again (:meth:`EditState.release`): the state is
+    solved from the start for the sliders still set, written back and re-baked. Slider moves not solved
+    yet are solved first, so none is lost. False when the slider was not set (nothing changes).
+
+    Raises :class:`session.SpaceError` as :func:`update` does, and the core's ``EditStateError`` for an
+    attribute the space lacks.
+    """
+    props = material.perceptual
+    update(material, loaded, look=False)
+    state = edit_state(material, loaded)
+    was_set = name in state.targets
+    state.release(name)  # checks the name
+    if not was_set:
+        return False
+    with writing():
+        stored.set_targeted(props, name, False)
+    label = loaded.space.vocabulary[name].shown_label
+    write_solution(props, state, f"{label} released; " + (state.status() or "no slider is set"))
+    _pending.discard(material.name_full)
+    apply_look(material, loaded)
+    plot.schedule(material)
+    return True
+
+
 # ------------------------------------------------------------------------------------------------
 # The look: node group and lookup texture
 

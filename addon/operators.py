@@ -373,6 +373,24 @@ class APPEARANCE_OT_reset(MaterialOperator, Operator):
         return {'FINISHED'}
 
 
+class APPEARANCE_OT_release_slider(MaterialOperator, Operator):
+    """Release this slider: it follows the sliders still set again, instead of holding its value"""
+
+    bl_idname = "appearance.release_slider"
+    bl_label = "Release Slider"
+    bl_options = {'REGISTER', 'UNDO', 'INTERNAL'}
+
+    attribute: StringProperty(name="Attribute", options={'HIDDEN', 'SKIP_SAVE'},
+                              description="Key of the attribute whose slider to release")
+
+    @material_operator(ValueError)  # an attribute the space lacks, a damaged stored state
+    def execute(self, context, material, loaded):
+        if not live.release(material, loaded, self.attribute):
+            self.report({'WARNING'}, f"The {self.attribute} slider is not set: nothing to release")
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
 class APPEARANCE_OT_revert(MaterialOperator, Operator):
     """Restore the material's original shading (its own nodes were kept); the edit can be applied again"""
 
@@ -526,6 +544,7 @@ classes = (
     APPEARANCE_OT_cancel_job,
     APPEARANCE_OT_choose_source,
     APPEARANCE_OT_reset,
+    APPEARANCE_OT_release_slider,
     APPEARANCE_OT_revert,
     APPEARANCE_OT_apply,
     APPEARANCE_OT_save_preset,

@@ -4,7 +4,8 @@
 One layout (:func:`draw_editor`) in three places. From top to bottom: which control space is active
 (and that its attributes are predicted, not rated by people, when they are), the starting material
 with Reset / Revert, the last edit's report, one slider per attribute of the space's vocabulary under
-its group headings (the paper's 14 in its three groups for the built-in and human-rated spaces), the
+its group headings (the paper's 14 in its three groups for the built-in and human-rated spaces; a pin
+beside each slider set since the start, which releases it), the
 Base Color controls, the slice plot, and presets / asset. With no space chosen yet it offers the
 built-in space at once and the human-rated one (from a loaded file, local data or a download).
 Sections are collapsible layout panels (``layout.panel``, Blender 4.2+). ``draw`` reads state only:
@@ -105,6 +106,10 @@ def _draw_attributes(layout, props) -> None:
                 row.label(text=attribute.shown_label)
             else:
                 row.prop(held[0], held[1], text=attribute.shown_label, slider=True)
+                if stored.is_targeted(props, name):  # a pin: held at its value by every solve; click to release
+                    row.operator("appearance.release_slider", text="", icon='PINNED').attribute = name
+                else:
+                    row.label(text="", icon='UNPINNED')
 
 
 def _draw_colour(layout, props) -> None:

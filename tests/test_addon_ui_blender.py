@@ -188,6 +188,35 @@ def _():
             "solves": calls, "pending_after": sorted(live.pending()), "active": p.active_attribute}
 
 
+@step("release")
+def _():
+    p = material().perceptual
+    stored = addon.stored
+    before = state()
+    set_before = [a for a in ATTRIBUTES if stored.is_targeted(p, a)]
+    drawn = bh.draw_panel(bpy.types.APPEARANCE_PT_main, bpy.context)
+    returned = bpy.ops.appearance.release_slider(attribute="glossy")
+    released = state()
+    set_after = [a for a in ATTRIBUTES if stored.is_targeted(p, a)]
+    # What the core gives when matte alone is moved from the start, to the value its slider shows.
+    loaded = session.cached(session.space_file(p))
+    alone = sys.modules[module_name + ".core.edit.state"].EditState.from_library(loaded.space, p.source)
+    alone.set_attributes({"matte": before["sliders"]["matte"]})
+    errors = {"not_set": execute("release_slider", attribute="glossy"),
+              "unknown": execute("release_slider", attribute="shiny")}
+    unchanged = state() == released
+    p.glossy = before["sliders"]["glossy"]  # set again where it was
+    live.flush()
+    both = sys.modules[module_name + ".core.edit.state"].EditState.from_library(loaded.space, p.source)
+    both.set_attributes({"matte": released["sliders"]["matte"], "glossy": before["sliders"]["glossy"]})
+    return {"before": before, "set_before": set_before, "drawn": drawn, "returned": sorted(returned),
+            "released": released, "set_after": set_after, "alone_lab": alone.lab.ravel().tolist(),
+            "alone_sliders": alone.sliders, "alone_status": alone.status(), "errors": errors,
+            "unchanged_after_errors": unchanged,
+            "set_again": [a for a in ATTRIBUTES if stored.is_targeted(p, a)], "restored": state(),
+            "both_lab": both.lab.ravel().tolist()}
+
+
 @step("colour")
 def _():
     before = state()
@@ -536,6 +565,33 @@ def test_slider_change_updates_lut_pixels_and_the_other_attributes(ui):
     assert after["status"] and ("reached" in after["status"])
     if not after["reached"]:
         assert "target" in after["status"]
+
+
+def test_a_pinned_slider_releases_and_the_others_are_solved_alone(ui):
+    r = steps(ui, "release")
+    assert r["set_before"] == ["matte", "glossy"]
+    # A pin beside each set slider releases it; the others show an unpinned icon.
+    pins = [args[1] for args, _ in calls_of(r["drawn"], "operator_property") if args[0] == "attribute"]
+    assert sorted(pins) == ["glossy", "matte"]
+    assert sum(kwargs.get("icon") == "UNPINNED" for _, kwargs in calls_of(r["drawn"], "label")) == len(ATTRIBUTES) - 2
+    assert r["returned"] == ["FINISHED"] and r["set_after"] == ["matte"]
+    released = r["released"]
+    # Stored as float32: the core's float64 solve of matte alone, within float32 rounding.
+    np.testing.assert_allclose(np.asarray(released["lab"])[:len(r["alone_lab"])], r["alone_lab"], atol=1e-3)
+    assert abs(released["sliders"]["glossy"] - r["alone_sliders"]["glossy"]) < 1e-4
+    assert abs(released["sliders"]["glossy"] - r["before"]["sliders"]["glossy"]) > 1e-3  # it follows the solve
+    assert released["status"] == "Glossy released; " + r["alone_status"]
+    assert not np.array_equal(pixels(released), pixels(r["before"]))  # the look was re-baked
+    assert r["errors"]["not_set"] == {"returned": ["CANCELLED"],
+                                      "reports": [["WARNING", "The glossy slider is not set: nothing to release"]]}
+    unknown = r["errors"]["unknown"]
+    assert unknown["returned"] == ["CANCELLED"] and unknown["reports"][0][0] == "ERROR"
+    assert "cannot release unknown attribute 'shiny'" in unknown["reports"][0][1]
+    assert r["unchanged_after_errors"]
+    # Set again, glossy is a target once more, with matte where its slider was left: the add-on's targets
+    # are what the sliders show, so a target the release made the solve miss stays missed (undo restores it).
+    assert r["set_again"] == ["matte", "glossy"]
+    np.testing.assert_allclose(np.asarray(r["restored"]["lab"])[:len(r["both_lab"])], r["both_lab"], atol=1e-3)
 
 
 def test_colour_controls_change_the_look_but_not_the_attributes(ui):

@@ -66,6 +66,31 @@ def test_sliders_set_stay_targets(space):
     np.testing.assert_array_equal(state.lab, together.lab)
 
 
+def test_a_released_slider_follows_the_solve_again(space):
+    state = EditState.from_library(space, "m03")
+    state.set_attribute("glossy", 0.3)
+    state.set_attribute("matte", 0.6)
+    state.set_colour(hue_shift_deg=40.0)
+    matte = state.targets["matte"]
+    outcome = state.release("glossy")
+    # As if matte alone had been moved (to the value its slider shows): one state for the sliders set.
+    alone = EditState.from_library(space, "m03")
+    alone.set_attribute("matte", matte)
+    assert set(state.targets) == {"matte"} and state.targets == alone.targets
+    np.testing.assert_array_equal(state.lab, alone.lab)
+    assert state.sliders == alone.sliders and outcome.after == alone.solved_.after
+    assert state.hue_shift_deg == 40.0  # the colour controls are kept
+    kept = dict(state.targets)
+    assert state.release(["glossy"]) is None and state.targets == kept  # not set: nothing to do
+    # None left set: back at the start.
+    assert state.release("matte") is None
+    fresh = EditState.from_library(space, "m03")
+    np.testing.assert_array_equal(state.lab, fresh.lab)
+    assert state.targets == {} and state.sliders == fresh.sliders and state.status() == "" and state.reached
+    with pytest.raises(EditStateError, match="cannot release unknown attribute 'shiny'"):
+        state.release("shiny")
+
+
 def test_colour_controls_act_after_the_solve_as_edit_applies_them(space):
     hold = {"glossy": 2.0}
     state = EditState.from_library(space, "m07", hold=hold)

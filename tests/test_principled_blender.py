@@ -138,6 +138,30 @@ def _():
             "targeted_after_old": list(p.targeted)}
 
 
+@step("release")
+def _():
+    # Two sliders set, then released one by one with their pins.
+    use(mat)
+    bpy.ops.appearance.principled_enable(filepath=functionals_path)
+    p = mat.perceptual_principled
+    p.glossy = 0.6
+    p.metallic = 0.3
+    drawn = bh.draw_panel(bpy.types.APPEARANCE_PT_principled, bpy.context)
+    start = principled.start_of(p)
+    alone = principled.space_for(p).edit(start, {"metallic": p.metallic})  # metallic as if set alone
+    returned = sorted(bpy.ops.appearance.principled_release(attribute="glossy"))
+    released = {"props": props_state(mat), "node": node_state(mat), "targeted": list(p.targeted)}
+    cls = bpy.types.APPEARANCE_OT_principled_release
+    errors = {}
+    for name in ("glossy", "shiny"):
+        reports = []
+        stand_in = types.SimpleNamespace(attribute=name, report=lambda kind, m: reports.append([sorted(kind)[0], m]))
+        errors[name] = {"returned": sorted(cls.execute(stand_in, bpy.context)), "reports": reports}
+    bpy.ops.appearance.principled_release(attribute="metallic")
+    return {"drawn": drawn, "start": start, "alone": alone, "returned": returned, "released": released,
+            "errors": errors, "none_set": {"props": props_state(mat), "targeted": list(p.targeted)}}
+
+
 @step("hand_edit")
 def _():
     # The artist changes the node by hand, then moves a slider: the change is the new start, not undone.
@@ -340,6 +364,31 @@ def test_a_slider_value_gives_one_set_of_parameters_whatever_the_path(run):
     assert s["start_after_old"] == pytest.approx([*old["base"], old["metallic"], old["roughness"], old["specular"]],
                                                  abs=1e-6)
     assert [names[i] for i, flag in enumerate(s["targeted_after_old"]) if flag] == ["rough"]
+
+
+def test_a_pinned_slider_releases_and_the_others_are_solved_alone(run):
+    s = outcome(run, "release")
+    pins = [args[1] for _, m, args, _ in s["drawn"] if m == "operator_property" and args[0] == "attribute"]
+    assert sorted(pins) == ["glossy", "metallic"]
+    assert sum(kwargs.get("icon") == "UNPINNED" for _, m, _, kwargs in s["drawn"] if m == "label") == 12
+    assert s["returned"] == ["FINISHED"]
+    released, alone = s["released"], s["alone"]
+    names = list(released["props"]["sliders"])
+    assert [names[i] for i, flag in enumerate(released["targeted"]) if flag] == ["metallic"]
+    # The node holds what metallic alone gives from the start (float32 sockets).
+    assert released["node"]["base"] == pytest.approx(alone["base_color"], abs=1e-5)
+    assert (released["node"]["metallic"], released["node"]["roughness"], released["node"]["specular"]) == \
+        pytest.approx((alone["metallic"], alone["roughness"], alone["specular"]), abs=1e-5)
+    assert released["props"]["status"].startswith("Glossy")
+    assert s["errors"]["glossy"] == {"returned": ["CANCELLED"],
+                                     "reports": [["WARNING", "The glossy slider is not set: nothing to release"]]}
+    assert s["errors"]["shiny"]["returned"] == ["CANCELLED"] and s["errors"]["shiny"]["reports"][0][0] == "ERROR"
+    # None left set: the node is back at the start.
+    none_set, start = s["none_set"], s["start"]
+    assert not any(none_set["targeted"]) and none_set["props"]["status"].endswith("released: the node is at its start")
+    assert none_set["props"]["base"] == pytest.approx(start["base_color"], abs=1e-6)
+    assert (none_set["props"]["metallic"], none_set["props"]["roughness"], none_set["props"]["specular"]) == \
+        pytest.approx((start["metallic"], start["roughness"], start["specular"]), abs=1e-6)
 
 
 def test_a_change_to_the_node_by_hand_starts_the_edit_again_there(run):

@@ -43,7 +43,8 @@ def draw():
     inside = [c for c in calls if c[0].startswith(body)]
     return {
         "sliders": [[c[2][0], c[2][1], c[3].get("text")] for c in inside if c[1] == "prop"],
-        "labels": [c[3].get("text") for c in inside if c[1] == "label"],
+        "labels": [c[3].get("text") for c in inside if c[1] == "label" and c[3].get("text")],  # not icons
+        "pins": [c[3].get("icon") for c in inside if c[1] in ("label", "operator") and c[3].get("icon")],
         "all_props": [c[2][1] for c in calls if c[1] == "prop"],
         "disabled": sum(1 for c in inside if c[1] == "set" and tuple(c[2]) == ("enabled", False)),
     }
@@ -136,6 +137,24 @@ def _():
             "items": [i.name for i in p.sliders], "active": p.active_attribute}
 
 
+@step("release")
+def _():
+    mat = bpy.data.materials["PM Study"]  # the file was reopened: new Python objects
+    p = mat.perceptual
+    obj = bpy.data.objects.new("PM Study Object", bpy.data.meshes.new("PM Study Mesh"))
+    obj.data.materials.append(mat)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    pins_before = draw()["pins"]
+    returned = sorted(bpy.ops.appearance.release_slider(attribute="wet"))
+    loaded = session.cached(session.space_file(p))
+    start = live.start_lab(mat, loaded)
+    n = loaded.space.n_components
+    return {"pins_before": pins_before, "returned": returned, "targeted": stored.is_targeted(p, "wet"),
+            "pins_after": draw()["pins"], "lab_error": float(np.abs(stored.stored_lab(p, n) - start).max()),
+            "status": p.status}
+
+
 @step("three_components")
 def _():
     other = bpy.data.materials.new("PM Three").perceptual
@@ -184,6 +203,7 @@ def test_a_space_of_three_attributes_gets_three_sliders_under_its_headings(study
         assert [s[0] for s in after["sliders"]] == ["<PerceptualSlider 'warm'>", "<PerceptualSlider 'wet'>",
                                                     "<PerceptualSlider 'dusty'>"]
         assert after["labels"] == ["Feel", "Surface"] and after["disabled"] == 0
+        assert after["pins"] == ["UNPINNED"] * 3  # none set yet
 
 
 def test_the_plotted_attribute_is_one_of_the_space_vocabulary(study):
@@ -203,6 +223,13 @@ def test_moving_a_study_slider_solves_the_edit_and_plots_that_attribute(study):
     assert m["value_solved"][0] == pytest.approx(m["value_solved"][1])
     assert m["plot_drawn"] == 1 and m["plot_finite"] and m["plot_spread"] > 0.01
     assert "slice plot" not in m["status_after"]
+
+
+def test_a_study_slider_set_shows_a_pin_that_releases_it(study):
+    r = steps(study, "release")
+    assert r["pins_before"] == ["UNPINNED", "PINNED", "UNPINNED"]  # warm, wet, dusty: wet was moved
+    assert r["returned"] == ["FINISHED"] and not r["targeted"] and r["pins_after"] == ["UNPINNED"] * 3
+    assert r["lab_error"] < 1e-3 and r["status"] == "Wet-looking released; no slider is set"  # back at the start
 
 
 def test_study_sliders_are_saved_in_the_blend_file(study):

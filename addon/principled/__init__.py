@@ -27,16 +27,20 @@ A slider change is solved synchronously in its ``update`` callback: :meth:`Princ
 start, with every set slider as a target (so a slider value gives one set of parameters, whatever the
 path to it, as in the main edit), on the 4 parameter features takes a few milliseconds, far below a
 redraw, so no debounce timer is needed (unlike :mod:`..live`, which bakes a BRDF). The solved
-parameters are written to the node's sockets and the sliders not set follow the new predictions.
+parameters are written to the node's sockets and the sliders not set follow the new predictions. A pin
+beside each set slider releases it (:class:`.operators.APPEARANCE_OT_principled_release`): the parameters
+are solved again from the start for the sliders still set.
 """
 
-from .operators import APPEARANCE_OT_principled_disable, APPEARANCE_OT_principled_enable
+from .operators import (APPEARANCE_OT_principled_disable, APPEARANCE_OT_principled_enable,
+                        APPEARANCE_OT_principled_release)
 from .panel import APPEARANCE_PT_principled, APPEARANCE_PT_principled_material
 from .properties import PerceptualPrincipledProperties, register_pointer, unregister_pointer
 
 classes = (
     PerceptualPrincipledProperties,
     APPEARANCE_OT_principled_enable,
+    APPEARANCE_OT_principled_release,
     APPEARANCE_OT_principled_disable,
     APPEARANCE_PT_principled,
     APPEARANCE_PT_principled_material,

@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Operators of the Principled sliders: enable (find or add the node, load or fit the functionals), disable."""
+"""Operators of the Principled sliders: enable (find or add the node, load or fit the functionals), release
+a slider, disable."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ import bpy
 from bpy.props import StringProperty
 from bpy.types import Operator
 
+from ...core.perception.ratings import ATTRIBUTES
 from .. import session
 from ..prologue import material_operator
 from ..properties import active_material
 from .node import ensure_principled, find_principled
-from .sliders import bind
+from .sliders import bind, release
 from .space import cache_path, load_functionals
 
 
@@ -78,6 +80,36 @@ def _build_in_background(material_name: str, node_name: str, path: Path) -> None
             bpy.ops.ed.undo_push(message="Perceptual Principled Sliders")
 
     session.start("principled", "Principled functionals", work, on_done)
+
+
+class APPEARANCE_OT_principled_release(Operator):
+    """Release this slider: it follows the sliders still set again, instead of holding its value"""
+
+    bl_idname = "appearance.principled_release"
+    bl_label = "Release Slider"
+    bl_options = {'REGISTER', 'UNDO', 'INTERNAL'}
+
+    attribute: StringProperty(name="Attribute", options={'HIDDEN', 'SKIP_SAVE'},
+                              description="Key of the attribute whose slider to release")
+
+    @classmethod
+    def poll(cls, context):
+        material = active_material(context)
+        return material is not None and material.perceptual_principled.enabled
+
+    def execute(self, context):
+        if self.attribute not in ATTRIBUTES:
+            self.report({'ERROR'}, f"Unknown attribute {self.attribute!r}; known: {', '.join(ATTRIBUTES)}")
+            return {'CANCELLED'}
+        material = active_material(context)
+        props = material.perceptual_principled
+        if not props.targeted[ATTRIBUTES.index(self.attribute)]:
+            self.report({'WARNING'}, f"The {self.attribute} slider is not set: nothing to release")
+            return {'CANCELLED'}
+        if not release(material, self.attribute):  # the functionals file or the node is gone
+            self.report({'ERROR'}, props.status)
+            return {'CANCELLED'}
+        return {'FINISHED'}
 
 
 class APPEARANCE_OT_principled_disable(Operator):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from bpy.types import Panel
 
-from ...core.perception.ratings import ATTRIBUTE_LABELS
+from ...core.perception.ratings import ATTRIBUTE_LABELS, ATTRIBUTES
 from .. import session
 from ..properties import ATTRIBUTE_GROUPS, SHORT_LABELS, active_material
 
@@ -42,7 +42,12 @@ def draw_principled(layout, context) -> None:
         col = layout.column(align=True)
         col.label(text=heading)
         for name in names:
-            col.prop(props, name, text=SHORT_LABELS.get(name, ATTRIBUTE_LABELS[name]), slider=True)
+            row = col.row(align=True)
+            row.prop(props, name, text=SHORT_LABELS.get(name, ATTRIBUTE_LABELS[name]), slider=True)
+            if props.targeted[ATTRIBUTES.index(name)]:  # a pin: held at its value by every solve; click to release
+                row.operator("appearance.principled_release", text="", icon='PINNED').attribute = name
+            else:
+                row.label(text="", icon='UNPINNED')
     col = layout.column(align=True)
     col.label(text="Principled BSDF")
     col.enabled = False  # a readout: the sliders set these

@@ -104,12 +104,54 @@ def on_slider(material, name: str) -> None:
     if not props.enabled:
         return
     started = time.perf_counter()
+    prepared = _prepare(material, props)
+    if prepared is None:
+        return
+    space, node, restarted = prepared
+    # Solved from the start with every slider set since as a target, as the main edit is: a slider
+    # value gives one set of parameters, whatever the path to it (solving from the last result drifted
+    # up to 0.63 in a parameter over 100 back-and-forth cycles on the built-in space's functionals).
+    targets = {**targets_of(props), name: float(getattr(props, name))}
+    params = space.edit(start_of(props), targets)
+    _set_targeted(props, name, True)  # only once solved: a failed solve leaves no slider set
+    values = _store(props, space, params, keep=targets)
+    write_node(node, space, params)
+    last_latency_s = time.perf_counter() - started
+    props.status = _restarted_note(restarted) + _outcome(f"{ATTRIBUTE_LABELS[name]}: reached", targets, values)
+
+
+def release(material, name: str) -> bool:
+    """Let slider ``name`` follow the solve again: it stops being a target, and the parameters are solved
+    from the start for the sliders still set (the start itself when none is). False when it was not set,
+    or when the functionals file or the node is gone (said in the status)."""
+    props = material.perceptual_principled
+    if not props.enabled or not props.targeted[ATTRIBUTES.index(name)]:
+        return False
+    prepared = _prepare(material, props)
+    if prepared is None:
+        return False
+    space, node, restarted = prepared
+    _set_targeted(props, name, False)  # a change by hand began a new edit: no slider is set then
+    targets = targets_of(props)
+    params = space.edit(start_of(props), targets) if targets else start_of(props)
+    values = _store(props, space, params, keep=targets)
+    write_node(node, space, params)
+    label = ATTRIBUTE_LABELS[name]
+    props.status = _restarted_note(restarted) + (_outcome(f"{label} released", targets, values) if targets
+                                                  else f"{label} released: the node is at its start")
+    return True
+
+
+def _prepare(material, props):
+    """``(space, node, restarted)`` for a solve, after following a renamed node and a change by hand
+    (``restarted``: the node's parameters the edit now begins at, or None); None, said in the status,
+    when the functionals file or the node is gone."""
     space = space_for(props)
     node = driven(material, props)
     if space is None or node is None:
         props.status = ("The functionals file is missing: click Enable again" if space is None
                         else "The Principled BSDF node is gone: click Enable again")
-        return
+        return None
     if node.name != props.node_name:  # renamed, or another Principled BSDF found in its place
         props.node_name = node.name
     outdated = outdated_functionals(space.provenance or {})
@@ -120,32 +162,30 @@ def on_slider(material, name: str) -> None:
         _start_here(props, restarted)
     elif not props.has_start:  # enabled by a version that kept no start: the edit begins where it is
         _start_here(props, params_of(props))
-    # Solved from the start with every slider set since as a target, as the main edit is: a slider
-    # value gives one set of parameters, whatever the path to it (solving from the last result drifted
-    # up to 0.63 in a parameter over 100 back-and-forth cycles on the built-in space's functionals).
-    targets = {**targets_of(props), name: float(getattr(props, name))}
-    params = space.edit(start_of(props), targets)
-    flags = list(props.targeted)  # only once solved: a failed solve leaves no slider set
-    flags[ATTRIBUTES.index(name)] = True
+    return space, node, restarted
+
+
+def _set_targeted(props, name: str, flag: bool) -> None:
+    flags = list(props.targeted)
+    flags[ATTRIBUTES.index(name)] = flag
     props.targeted = flags
-    values = _store(props, space, params, keep=targets)
-    write_node(node, space, params)
-    last_latency_s = time.perf_counter() - started
-    props.status = ("The node was changed by hand:\nthe sliders start again from it\n" if restarted else "") \
-        + _outcome(name, targets, values)
+
+
+def _restarted_note(restarted) -> str:
+    return "The node was changed by hand:\nthe sliders start again from it\n" if restarted is not None else ""
 
 
 #: Set sliders the status lists one per line before it says how many more it missed.
 STATUS_MISSED_LINES = 4
 
 
-def _outcome(name: str, targets: dict[str, float], values: dict[str, float]) -> str:
-    """The status of a solve for slider ``name``, in lines short enough for the sidebar: reached, or
-    every set slider missed and where it ended."""
+def _outcome(reached: str, targets: dict[str, float], values: dict[str, float]) -> str:
+    """The status of a solve, in lines short enough for the sidebar: ``reached`` when it met every set
+    slider, else every set slider missed and where it ended."""
     missed = [f"{ATTRIBUTE_LABELS[a]} {values.get(a, 0.0):.2f} (set {t:.2f})" for a, t in targets.items()
               if abs(values.get(a, t) - t) >= 0.02]
     if not missed:
-        return f"{ATTRIBUTE_LABELS[name]}: reached"
+        return reached
     more = len(missed) - STATUS_MISSED_LINES
     shown = missed[:STATUS_MISSED_LINES] + ([f"and {more} more"] if more > 0 else [])
     return "\n".join(["As far as a Principled BSDF goes:", *shown])

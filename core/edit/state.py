@@ -408,6 +408,30 @@ class EditState:
         """Move one slider and solve (:meth:`set_attributes`)."""
         return self.set_attributes({name: value})
 
+    def release(self, names) -> EditOutcome | None:
+        """Let the sliders ``names`` (attributes) follow the solve again: they stop being targets, and the
+        state is solved from the start for the sliders still set, as if those alone had been moved.
+
+        With none left set, the state is the start's (the colour controls are kept). Returns the solve's
+        :class:`EditOutcome`, or None when nothing was solved. Names not set are ignored; unknown ones raise.
+        """
+        names = [names] if isinstance(names, str) else list(names)
+        unknown = [n for n in names if n not in self.space.attributes]
+        if unknown:
+            raise EditStateError(f"cannot release unknown attribute {unknown[0]!r}; known: "
+                                 f"{', '.join(self.space.attributes)}")
+        kept = {n: v for n, v in self.targets.items() if n not in names}
+        if len(kept) == len(self.targets):
+            return None
+        self.targets = {}
+        if kept:
+            return self.set_attributes(kept)
+        self.lab = self.start.copy()
+        self.sliders = _sliders(self.start_attributes())
+        self.reached, self.at_boundary = True, False
+        self.solved_, self.requested_ = None, {}
+        return None
+
     def set_colour(self, hue_shift_deg: float | None = None, saturation: float | None = None,
                    lightness: float | None = None) -> None:
         """Set the colour controls (None keeps one): hue shift in degrees, saturation and lightness factors.
@@ -453,7 +477,7 @@ class EditState:
         after = self.solved_.after
         missed = [f"{n} {after[n]:.2f} (target {v:.2f})" for n, v in self.requested_.items()
                   if abs(after[n] - v) > 1e-3]
-        where = "stopped at the boundary of real materials" if self.at_boundary else "closest reachable"
+        where = "stopped at the boundary of real materials" if self.at_boundary else "closest from this start"
         return f"not reached, {where}: " + ", ".join(missed)
 
     def bake(self, baker, **kwargs):
