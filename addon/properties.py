@@ -193,12 +193,12 @@ class PerceptualMaterialProperties(PropertyGroup):
         update=_colour_update)
     saturation: FloatProperty(
         name="Saturation", description="Scale the saturation of every component (1 keeps it, 0 greys it out)",
-        default=1.0, min=limits.SATURATION[0], soft_max=2.0, max=limits.SATURATION[1], precision=3, options=set(),
+        default=1.0, min=limits.SATURATION[0], max=limits.SATURATION[1], precision=3, options=set(),
         update=_colour_update)
     lightness: FloatProperty(
         name="Lightness",
-        description="Scale the reflectance at every angle: lighter or darker, same finish (1 keeps it, 0.5 halves "
-                    "it). Moves the attributes too, above all Bright",
+        description="Scale the luminance: lighter or darker, same chromaticity (1 keeps it, 0.5 halves it). "
+                    "Moves the attributes too, Bright most often",
         default=1.0, min=limits.LIGHTNESS[0], soft_min=0.25, soft_max=2.0, max=limits.LIGHTNESS[1], precision=3,
         options=set(),
         update=_colour_update)

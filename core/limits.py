@@ -10,9 +10,12 @@ from __future__ import annotations
 
 #: Hue rotation of every component's chroma vector, in degrees.
 HUE_SHIFT_DEG = (-180.0, 180.0)
-#: Factor on every component's chroma (1 keeps it, 0 greys it out).
-SATURATION = (0.0, 10.0)
-#: Factor on the reflectance at every angle (1 keeps it); above 0, since 0 would be black with no finish.
+#: Factor on every component's chroma (1 keeps it, 0 greys it out). Beyond 2 the luminance cannot always be
+#: held: over the built-in space's 100 materials at hues 0, 120 and -120, no edit at saturation 2 moved it
+#: by more than 0.9%, but 1 edit of 300 at 2.25 moved it by 47% and 3 at 2.5 by up to a factor of 160 (an
+#: emptied channel cannot be scaled back; benchmarks/bench_colour.py). The core refuses more than 2.
+SATURATION = (0.0, 2.0)
+#: Factor on the direction-averaged luminance (1 keeps it); above 0, since 0 would be black.
 LIGHTNESS = (0.05, 20.0)
 #: Weight of a held attribute's drift in the solve (``edit --hold``), relative to a target's (1). The
 #: add-on has no hold control. 1e6 still solves on the synthetic test space and 1e30 gives NaN (the held

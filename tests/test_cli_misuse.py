@@ -233,7 +233,7 @@ CASES = [
     ("lightness-above-max", [*EDIT, "--lightness", "20.5"], "--lightness", None),
     ("saturation-negative", [*EDIT, "--saturation", "-1"], "--saturation", None),
     ("saturation-inf", [*EDIT, "--saturation", "inf"], "--saturation", None),
-    ("saturation-above-max", [*EDIT, "--saturation", "11"], "--saturation", None),
+    ("saturation-above-max", [*EDIT, "--saturation", "2.5"], "--saturation", None),
     ("hue-1e308", [*EDIT, "--hue", "1e308"], "--hue", None),
     ("hue-nan", [*EDIT, "--hue", "nan"], "--hue", None),
     ("hue-above-max", [*EDIT, "--hue", "181"], "--hue", None),

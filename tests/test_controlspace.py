@@ -199,6 +199,11 @@ def test_edit_validates_targets(space):
         edit(space, lab, {"glossy": 1.5})
     with pytest.raises(ValueError, match="saturation"):
         edit(space, lab, saturation=-1)
+    # Beyond 2 the luminance cannot be held (core.limits.SATURATION): refused, not a silently wrong colour.
+    with pytest.raises(ValueError, match=r"saturation must be a number in \[0, 2\]"):
+        edit(space, lab, saturation=2.5)
+    with pytest.raises(ValueError, match=r"saturation must be a number in \[0, 2\]"):
+        colour_adjusted(space.basis, lab, 30.0, 2.01)
 
 
 def test_reconstruct_gives_a_valid_table(space):
@@ -246,3 +251,17 @@ def test_cli_project_on_a_control_space_reports_attributes(space, space_file, tm
     entry = json.loads(capsys.readouterr().out)["p"]
     assert set(entry["attributes"]) == set(ATTRIBUTES) and set(entry["mos"]) == set(ATTRIBUTES)
     assert entry["scores"] == "predicted"
+
+
+def test_the_colour_benchmark_reports_every_control(space, tmp_path, capsys):
+    from benchmarks import bench_colour
+    from core import limits
+
+    path = tmp_path / "space.npz"
+    space.save(path)
+    limit = limits.SATURATION
+    assert bench_colour.main([str(path), "--every", "10"]) == 0
+    out = capsys.readouterr().out
+    for line in ("1. luminance after saturation", "s = 2.5:", "2. largest attribute move", "f = 0.5: Bright"):
+        assert line in out, out
+    assert limits.SATURATION == limit  # the benchmark lifted the limit only while it ran

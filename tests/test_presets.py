@@ -55,6 +55,9 @@ def _write(tmp_path, data):
         ({"recipe": {"targets": {"metallic": 1.5}}}, r"recipe.targets.metallic must be a number in \[0.0, 1.0\]"),
         ({"recipe": {"targets": {"shiny": 0.5}}}, "unknown attribute 'shiny'"),
         ({"recipe": {"targets": {}, "saturation": -1}}, "recipe.saturation"),
+        ({"recipe": {"targets": {}, "saturation": 2.5}}, r"recipe.saturation must be a number in \[0.0, 2.0\]"),
+        ({"recipe": {"targets": {}, "lightness": 21}}, r"recipe.lightness must be a number in \[0.05, 20.0\]"),
+        ({"recipe": {"targets": {}, "hue_shift_deg": 361}}, "recipe.hue_shift_deg"),
         ({"result": {"lab": [[1, 2]]}}, "result.lab"),
     ],
 )
@@ -63,6 +66,14 @@ def test_bad_presets_say_what_is_wrong(tmp_path, change, message):
     data.update(change)
     with pytest.raises(presets.PresetError, match=message):
         presets.load(_write(tmp_path, data), attributes=ATTRIBUTES)
+
+
+@pytest.mark.parametrize("hue, held", [(270.0, -90.0), (-200.0, 160.0), (180.0, 180.0), (-45.0, -45.0)])
+def test_a_preset_hue_beyond_half_a_turn_is_the_same_rotation_in_the_sliders_range(tmp_path, hue, held):
+    # The add-on's hue property and the CLI hold -180..180 degrees; a preset's 270 is the rotation of -90.
+    data = json.loads(SHIPPED[0].read_text())
+    data["recipe"]["hue_shift_deg"] = hue
+    assert presets.load(_write(tmp_path, data), attributes=ATTRIBUTES).recipe.hue_shift_deg == held
 
 
 def test_unreadable_preset(tmp_path):

@@ -128,7 +128,7 @@ def add_cli(sub) -> None:
     p.add_argument("--hue", type=float, default=0.0, metavar="DEG", help="rotate the colour's hue")
     p.add_argument("--saturation", type=float, default=1.0, help="scale the colour's saturation (1 keeps it)")
     p.add_argument("--lightness", type=float, default=1.0,
-                   help="scale the reflectance: lighter or darker, same finish (1 keeps it, 0.5 halves it)")
+                   help="scale the luminance: lighter or darker, same chromaticity (1 keeps it, 0.5 halves it)")
     p.add_argument("--no-slide", action="store_true", help="stop at the hull boundary (the paper's editor)")
     p.add_argument("--export", type=Path, metavar="OUT.binary", help="write the edited BRDF as a MERL file")
     p.add_argument("--json", action="store_true")

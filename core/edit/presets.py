@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import limits
 from ..artifact import read_json_file, write_text_atomic
 from ..errors import CoreError
 from ..space.control import ControlSpace, coordinates
@@ -114,8 +115,10 @@ def parse(data: dict, source: str = "preset", attributes=None) -> Preset:
                 _fail(source, f"{label} names unknown attribute {name!r}; known: {', '.join(attributes)}")
             _number(value, f"{label}.{name}", source, lo, hi)
     hue = _number(recipe.get("hue_shift_deg", 0.0), "recipe.hue_shift_deg", source, -360.0, 360.0)
-    saturation = _number(recipe.get("saturation", 1.0), "recipe.saturation", source, 0.0, 10.0)
-    lightness = _number(recipe.get("lightness", 1.0), "recipe.lightness", source, 0.05, 20.0)
+    if not limits.HUE_SHIFT_DEG[0] <= hue <= limits.HUE_SHIFT_DEG[1]:
+        hue = (hue + 180.0) % 360.0 - 180.0  # the same rotation, in the range the add-on and the CLI hold
+    saturation = _number(recipe.get("saturation", 1.0), "recipe.saturation", source, *limits.SATURATION)
+    lightness = _number(recipe.get("lightness", 1.0), "recipe.lightness", source, *limits.LIGHTNESS)
     description = data.get("description", "")
     if not isinstance(description, str):
         _fail(source, "'description' must be a string")

@@ -22,9 +22,12 @@ the new chromaticity at the old luminance times ``lightness``. Per-channel facto
 factor hold the chromaticity where the log mapping compresses dark channels (its epsilon), and they
 work on reflectances, so the CIELab cube-root threshold of the coefficients plays no part.
 
-The scale moves L, so the attributes move: under lightness mostly "bright" (as a paint lightened
-is brighter); under hue and saturation a little, by the luminance they would otherwise have lost or
-gained. Every edit reports the attributes after the change.
+The scale moves L, so the attributes move. Under lightness Bright moves most on about half the
+materials (0.5 lowered it by a median 0.09 on the built-in space, 0.21 on the human-rated one) and
+the others nearly as much; under hue and saturation little on most materials and much on saturated
+ones, whose emptied channels the scale cannot refill (at saturation 2 some attribute moved by more
+than 0.2 on 11% of edits; blue-acrylic at hue 180 lost 0.87 of Bright). The README gives the figures.
+Every edit reports the attributes after the change.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 
 from ..brdf.colour import RGB_TO_XYZ
 from ..errors import CoreError
+from .. import limits
 from ..limits import HOLD_WEIGHT
 from ..space.control import ControlSpace, coordinates
 from ..brdf.grid import N_PHI_D, N_THETA_D, N_THETA_H
@@ -92,9 +96,14 @@ def _mean_stride(basis, stride: int) -> int:
     return max(1, min(int(stride) * _MEAN_STRIDE, len(basis.cells_) // _MEAN_CELLS))
 
 
-def _check_lightness(lightness: float) -> None:
+def _check_factors(lightness: float, saturation: float = 1.0) -> None:
+    """Raise ValueError unless ``lightness`` > 0 and ``saturation`` lies in :data:`core.limits.SATURATION`."""
     if not np.isfinite(lightness) or lightness <= 0:
         raise ValueError(f"lightness must be a positive number (1 keeps the material), got {lightness}")
+    low, high = limits.SATURATION
+    if not (np.isfinite(saturation) and low <= saturation <= high):
+        raise ValueError(f"saturation must be a number in [{low:g}, {high:g}] (1 keeps the colour; beyond "
+                         f"{high:g} the luminance cannot be held), got {saturation}")
 
 
 def cell_measure(cells: np.ndarray) -> np.ndarray:
@@ -170,7 +179,7 @@ def colour_adjusted(basis, lab: np.ndarray, hue_shift_deg: float = 0.0, saturati
     scaled by ``saturation``), the luminance that of ``lab`` times ``lightness``, both as
     :func:`mean_reflectance` measures them. The identity controls return ``lab`` unchanged.
     """
-    _check_lightness(lightness)
+    _check_factors(lightness, saturation)
     lab = np.array(lab, dtype=np.float64)
     if hue_shift_deg == 0.0 and saturation == 1.0 and lightness == 1.0:
         return lab
@@ -218,7 +227,7 @@ def edit(
     before = dict(zip(space.attributes, space.attribute_values(x0).tolist()))
     result = None
     new = lab.copy()
-    _check_lightness(lightness)
+    _check_factors(lightness, saturation)
     if targets:
         result = solve_continued(space.stacked, space.hull, x0, targets, hold, slide=slide)
         new[:len(result.x), 0] = result.x * 100.0  # the coordinates are the L column
@@ -308,9 +317,10 @@ def _per_attribute(mapping, attributes, where: str, low: float, high: float) -> 
 
 
 def _colour(hue_shift_deg, saturation, lightness) -> tuple[float, float, float]:
-    """The colour controls checked as :func:`colour_adjusted` needs them: finite hue, saturation >= 0, lightness > 0."""
+    """The colour controls checked as :func:`colour_adjusted` needs them: finite hue, saturation in
+    :data:`core.limits.SATURATION`, lightness > 0."""
     hue = _number(hue_shift_deg, "hue_shift_deg")
-    saturation = _number(saturation, "saturation", 0.0)
+    saturation = _number(saturation, "saturation", *limits.SATURATION)
     lightness = _number(lightness, "lightness", 0.0)
     if lightness <= 0.0:
         raise EditStateError(f"lightness must be a positive number (1 keeps the material), got {lightness}")
