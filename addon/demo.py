@@ -37,6 +37,7 @@ from ..core import __version__ as core_version
 from ..core.upstream import store as core_data
 from ..core.render import hdri as core_hdri
 from ..core.artifact import ArtifactError, write_text_atomic
+from ..core.errors import UsageError
 from ..core.figures import figure, save_png
 from ..core.bake.lobes import CoefficientBaker
 from ..core.space.control import ControlSpace, coordinates
@@ -141,10 +142,16 @@ def plan_edits(space: ControlSpace, material: str, attribute: str, target: float
     one state.
     """
     if attribute not in space.attributes:
-        raise KeyError(f"unknown attribute {attribute!r}; this space has {', '.join(space.attributes)}")
-    if steps < 2:
-        raise ValueError(f"need at least 2 steps (start and target), got {steps}")
-    state = EditState.from_library(space, material)
+        raise UsageError(f"--attribute {attribute!r}: not an attribute of this space; it has "
+                         f"{', '.join(space.attributes)}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 2:
+        raise UsageError(f"--steps {steps!r}: need at least 2 (the start and the target)")
+    if not (isinstance(target, (int, float)) and 0.0 <= target <= 1.0):
+        raise UsageError(f"--target {target!r}: must be a number between 0 and 1 (the sliders' scale)")
+    try:
+        state = EditState.from_library(space, material)
+    except KeyError as exc:
+        raise UsageError(f"--material: {exc.args[0]}") from None
     start = state.start_attributes()
     plan = [Step(0, start[attribute], state.start, start, True, False)]
     for k, value in enumerate(np.linspace(start[attribute], target, steps)[1:], 1):
@@ -224,10 +231,18 @@ def _status(step: Step) -> str:
             + ("on the hull boundary" if step.at_boundary else "inside the hull"))
 
 
-def plot_contact_sheet(plan: list[Step], attribute: str, label: str, material: str, path: Path) -> None:
-    """Renders in a row, above a table of all attribute values per step (the edited one first)."""
+def title(material: str, attribute: str, plan: list[Step]) -> str:
+    """What the edit did, in words: "red-fabric made more metallic-like" (or "less", when it lowered it)."""
+    more = plan[-1].target >= plan[0].target
+    return f"{material} made {'more' if more else 'less'} {attribute}-like"
+
+
+def plot_contact_sheet(plan: list[Step], attribute: str, space: ControlSpace, material: str, path: Path) -> None:
+    """Renders in a row, above a table of all attribute values per step (the edited one first), each
+    row named by the space's vocabulary."""
     n = len(plan)
     names = [attribute] + [a for a in plan[0].attributes if a != attribute]
+    label = space.label
     table = np.array([[step.attributes[a] for step in plan] for a in names])
     fig = _figure(max(2.1 * n, 6.0), 2.4 + 0.24 * len(names) + 0.9)
     grid = fig.add_gridspec(2, n, height_ratios=[2.4, 0.24 * len(names)])
@@ -243,9 +258,9 @@ def plot_contact_sheet(plan: list[Step], attribute: str, label: str, material: s
         ax.text(j, i, f"{value:.2f}", ha="center", va="center", fontsize=7,
                 color="black" if value > 0.55 else "white", fontweight="bold" if i == 0 else "normal")
     ax.set_xticks(range(n), [f"step {s.index}" for s in plan], fontsize=8)
-    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.set_yticks(range(len(names)), [space.vocabulary[a].label for a in names], fontsize=8)
     ax.set_title("all attributes per step (sliders' 0-1 scale)", fontsize=8)
-    fig.suptitle(f"{material} made more {attribute}-like (Serrano et al. 2016, Fig. 1)\n{label}", fontsize=9)
+    fig.suptitle(f"{title(material, attribute, plan)} (after Serrano et al. 2016, Fig. 1)\n{label}", fontsize=9)
     save_png(fig, path)
 
 
@@ -376,7 +391,7 @@ def run(
 
     began = time.perf_counter()
     log("plotting")
-    plot_contact_sheet(plan, attribute, control.label, material, out / FILES[1])
+    plot_contact_sheet(plan, attribute, control, material, out / FILES[1])
     plot_path(control, plan, attribute, out / FILES[2])
     renders = save_renders(plan, out / "renders")
     timings["plots_s"] = time.perf_counter() - began
@@ -385,7 +400,8 @@ def run(
     report = {
         "kind": KIND,
         "format_version": FORMAT_VERSION,
-        "figure": "Serrano et al. 2016, Fig. 1: a fabric made increasingly metallic-like",
+        "figure": "after Serrano et al. 2016, Fig. 1 (a fabric made increasingly metallic-like)",
+        "title": title(material, attribute, plan),
         "space": {"label": control.label, "scores": control.score_kind, "fingerprint": control.fingerprint(),
                   **origin},
         "material": material,

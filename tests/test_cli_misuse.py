@@ -265,7 +265,12 @@ CASES = [
     ("gamut-box-malformed", [*GAMUT, "--box=a"], "--box", None),
     ("gamut-unknown-keep", ["gamut", S, "--material", "m01", "--keep", "shiny", "--box=0,0,0,0,0:1,1,1,1,1"],
      "unknown attribute", None),
-    ("gamut-printable-one", [*GAMUT, "--printable", "m01"], "--printable", None),
+    ("gamut-printable-one", [*GAMUT, "--printable", "m01"], "name at least 6 different materials", None),
+    ("gamut-box-nan-says-finite", [*GAMUT, "--box=nan,0,0,0,0:1,1,1,1,1"], "must be finite numbers", None),
+    ("edit-set-and-hold", [*EDIT, "--set", "glossy=0.5", "--hold", "glossy"], "both set and held", None),
+    ("edit-set-twice", [*EDIT, "--set", "glossy=0.5", "--set", "glossy=0.2"], "names 'glossy' twice", None),
+    ("edit-set-no-name", [*EDIT, "--set", "=0.5"], "the attribute name is missing", None),
+    ("similarity-pair-and-search", ["similarity", S, "m01", "m02", "--find-example"], "not both", None),
     # --- item 6: an output that is one of the inputs
     ("edit-export-over-space", [*EDIT, "--set", "glossy=0.5", "--export", S], "also an input", None),
     ("edit-export-over-hardlink", ["edit", "hardlink.npz", "--material", "m01", "--export", S], "also an input",
@@ -388,7 +393,7 @@ def test_core_error_spanning_lines_is_printed_as_one(monkeypatch, capsys):
 
 def test_case_count():
     """The table's size, so the closing note's count of cases stays true (update both together)."""
-    assert len(CASES) == len({c[0] for c in CASES}) == 96  # ids unique
+    assert len(CASES) == len({c[0] for c in CASES}) == 101  # ids unique
     assert REAL_PROCESS <= {c[0] for c in CASES}
 
 

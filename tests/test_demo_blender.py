@@ -48,7 +48,41 @@ def demo(extension_zip, synthetic_space, tmp_path_factory) -> dict:
 
 def test_runs_through_the_installed_extension(demo):
     assert "enabled bl_ext.pm_demo.perceptual_materials" in demo["stdout"]
-    assert "demo: m00 made more metallic-like in 2 steps" in demo["stdout"]
+    assert "demo: m00 made less metallic-like, in 2 steps" in demo["stdout"]  # from about 0.97 to 0.3
+
+
+DEMO = str(blender_helpers.REPO_ROOT / "tools" / "demo_blender.py")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--target", "1.5"], "--target 1.5: must be a number between 0 and 1"),
+    (["--target", "nan"], "--target nan: must be a number between 0 and 1"),
+    (["--steps", "1"], "--steps 1: must be an integer between 2 and 100"),
+    (["--samples", "0"], "--samples 0: must be an integer between 1 and 65536"),
+    (["--resolution", "0"], "--resolution 0: must be an integer between 8 and 4096"),
+    (["--space", "no-such.npz"], "--space no-such.npz: no such file; or name 'default' or 'human'"),
+    (["--zip", "no-such.zip"], "--zip no-such.zip: no such file"),
+])
+def test_bad_settings_end_in_one_line_before_blender_starts(tmp_path, args, message):
+    proc = subprocess.run([sys.executable, DEMO, "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"),
+                           *args], capture_output=True, text=True, timeout=120, cwd=str(tmp_path))
+    assert proc.returncode == 1 and proc.stderr.splitlines() == [f"error: {message}"], proc.stderr
+    assert "installing" not in proc.stdout  # Blender was never started
+    assert not (tmp_path / "out").exists()
+
+
+def test_names_the_space_lacks_end_in_one_line(extension_zip, synthetic_space, tmp_path):
+    space_path = tmp_path / "space.npz"
+    synthetic_space.save(space_path)
+    base = [sys.executable, DEMO, "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"),
+            "--space", str(space_path), "--zip", str(extension_zip)]
+    for extra, message in ((["--material", "nosuch"], "error: --material: no material 'nosuch' in this space's "
+                                                       "library of 30"),
+                           (["--attribute", "shiny"], "error: --attribute 'shiny': not an attribute of this space")):
+        proc = subprocess.run(base + extra, capture_output=True, text=True, timeout=600, cwd=str(tmp_path),
+                              env=blender_helpers.blender_env(tmp_path))
+        assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr and proc.stderr.strip().splitlines()[-1].startswith(message), proc.stderr
 
 
 def test_report_is_versioned_and_labels_the_space(demo):
@@ -59,6 +93,7 @@ def test_report_is_versioned_and_labels_the_space(demo):
     assert "not rated by people" in report["space"]["label"]
     assert report["space"]["source"] == "file"
     assert report["material"] == MATERIAL and report["attribute"] == "metallic"
+    assert report["title"] == f"{MATERIAL} made less metallic-like"  # it lowered metallic
     assert report["render"]["engine"] == "CYCLES"
     assert report["render"]["resolution"] == [SIZE, SIZE] and report["render"]["samples"] == SAMPLES
 

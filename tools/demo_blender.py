@@ -32,6 +32,11 @@ import time
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO_ROOT))
+
+from core.cli.common import CliError, in_range, writable_output  # noqa: E402  (pure numpy: no bpy yet)
+from core.errors import CoreError  # noqa: E402
+
 REPO_MODULE = "pm_demo"  # the temporary user repository: the add-on is bl_ext.pm_demo.perceptual_materials
 EXTENSION_ID = "perceptual_materials"
 
@@ -95,8 +100,36 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def check_settings(args: argparse.Namespace) -> None:
+    """The settings a user can get wrong on their own, checked before a whole Blender starts (one
+    :class:`CliError` line). Names of materials, attributes and HDRIs need the space or Blender: the
+    demo checks those itself, also in one line."""
+    in_range(args.target, "--target", 0.0, 1.0)
+    in_range(args.steps, "--steps", 2, 100, integer=True)
+    in_range(args.resolution, "--resolution", 8, 4096, integer=True)
+    in_range(args.samples, "--samples", 1, 65536, integer=True)
+    writable_output(args.out, "--out", folder=True)
+    writable_output(args.cache, "--cache", folder=True)
+    for option, path in (("--space", args.space if args.space not in (None, "default", "human") else None),
+                         ("--zip", args.zip)):
+        if path is not None and not Path(path).is_file():
+            raise CliError(f"{option} {path}: no such file" + ("; or name 'default' or 'human'" if option == "--space"
+                                                                 else ""))
+
+
+def _error_line(exc: BaseException) -> str:
+    """One line for an error a user caused (a ``KeyError``'s message without its quotes)."""
+    message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    return " ".join(message.split()) or type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    try:
+        check_settings(args)
+    except CoreError as exc:
+        print(f"error: {_error_line(exc)}", file=sys.stderr)
+        return 1
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="pm-demo-") as tmp:
         tmp = Path(tmp)
@@ -110,14 +143,19 @@ def main(argv: list[str] | None = None) -> int:
         module = install_extension(zip_path)
         print(f"[demo] Blender {bpy.app.version_string}; enabled {module}", flush=True)
         demo = importlib.import_module(module + ".addon.demo")
+        installed_errors = importlib.import_module(module + ".core.errors").CoreError  # the installed copy's
         space = args.space
         if space not in (None, "default", "human"):
             space = str(Path(space).resolve())
-        report = demo.run(args.out.resolve(), space=space, cache_dir=args.cache.resolve(), material=args.material,
-                          attribute=args.attribute, target=args.target, steps=args.steps,
-                          resolution=args.resolution, samples=args.samples, hdri=args.hdri)
-    print(f"demo: {report['material']} made more {report['attribute']}-like in {len(report['steps'])} steps, "
-          f"{time.perf_counter() - started:.0f} s; {report['space']['label']}")
+        try:
+            report = demo.run(args.out.resolve(), space=space, cache_dir=args.cache.resolve(), material=args.material,
+                              attribute=args.attribute, target=args.target, steps=args.steps,
+                              resolution=args.resolution, samples=args.samples, hdri=args.hdri)
+        except (installed_errors, OSError) as exc:
+            print(f"error: {_error_line(exc)}", file=sys.stderr)
+            return 1
+    print(f"demo: {report['title']}, in {len(report['steps'])} steps, {time.perf_counter() - started:.0f} s; "
+          f"{report['space']['label']}")
     for name in report["files"]:
         print(f"  {args.out / name}")
     return 0

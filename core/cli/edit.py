@@ -18,6 +18,10 @@ def _parse_assignments(items, option, default=None, low=None, high=None, meaning
         name, sep, value = item.partition("=")
         if not sep and default is None:
             raise CliError(f"{option} {item!r}: expected NAME=VALUE, e.g. {option} metallic=0.8")
+        if not name.strip():
+            raise CliError(f"{option} {item!r}: the attribute name is missing, e.g. {option} metallic=0.8")
+        if name.strip() in values:
+            raise CliError(f"{option} names {name.strip()!r} twice; give each attribute once")
         try:
             number = float(value) if sep else default
         except ValueError:
@@ -50,6 +54,10 @@ def cmd_edit(args) -> int:
     if hold and not targets:
         raise CliError("--hold keeps attributes near their values while --set moves others; "
                        "give --set ATTR=VALUE too (colour options alone change no attribute to hold)")
+    both = sorted(set(hold) & set(targets))
+    if both:
+        raise CliError(f"{', '.join(both)}: both set and held; --set moves an attribute, --hold keeps it, "
+                       "so give each attribute to one of them")
     if args.export:
         writable_output(args.export, "--export")
         not_an_input(args.export, (args.space, args.file), "--export")
@@ -81,6 +89,7 @@ def cmd_edit(args) -> int:
         "space": space.label,
         "scores": space.score_kind,
         "targets": targets,
+        "hold": hold,
         "reached": outcome.reached,
         "at_boundary": outcome.at_boundary,
         "before": outcome.before,
@@ -101,14 +110,18 @@ def cmd_edit(args) -> int:
         return 0
     print(f"{source} in {space.label}")
     for attribute in space.attributes:
-        mark = " <- target" if attribute in targets else ""
+        mark = " <- target" if attribute in targets else f" <- held (weight {hold[attribute]:g})" \
+            if attribute in hold else ""
         print(f"  {attribute:<10} {outcome.before[attribute]:5.2f} -> {outcome.after[attribute]:5.2f}{mark}")
     if targets:
         where = " on the boundary of the space" if outcome.at_boundary else ""
         if outcome.reached:
             print(f"  target reached{where}")
+        elif hold:
+            print(f"  target not reached: the closest the space allows{where} while holding "
+                  f"{', '.join(hold)} (fewer holds or lower weights reach further)")
         else:
-            print(f"  target not reached: the closest the space allows{where}")
+            print(f"  target not reached: the closest from this start{where}")
         if args.lightness != 1.0:
             print(f"  (by the attribute solve; lightness {args.lightness:g} then moved the values shown)")
     if args.export:
@@ -121,7 +134,8 @@ def add_cli(sub) -> None:
     p = sub.add_parser("edit", help="edit a material by perceptual attributes and colour")
     p.add_argument("space", type=Path, help="control space (.npz)")
     source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--material", help="a material of the space's library (e.g. red-fabric2)")
+    source.add_argument("--material", help="a material of the space's library (e.g. red-fabric; "
+                        "`python -m core info SPACE` lists them)")
     source.add_argument("--file", help="a MERL .binary or neural .h5 file")
     p.add_argument("--set", action="append", metavar="ATTR=VALUE", help="target on the sliders' [0, 1] scale")
     p.add_argument("--hold", action="append", metavar="ATTR[=WEIGHT]", help="keep an attribute near its value")

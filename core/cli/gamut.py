@@ -32,6 +32,9 @@ def _printable_hull(space: ControlSpace, names: str) -> Hull:
         idx = [space.library_index(n.strip()) for n in names.split(",") if n.strip()]
     except KeyError as exc:
         raise CliError(str(exc.args[0])) from None
+    if len(set(idx)) <= space.hull.dim:
+        raise CliError(f"--printable: name at least {space.hull.dim + 1} different materials (the printable "
+                       f"gamut is their hull in {space.hull.dim}-D), got {len(set(idx))}")
     x = coordinates(space.basis.to_lab(space.library_coefficients[idx]))
     try:
         return Hull(x)

@@ -30,6 +30,9 @@ def cmd_similarity(args) -> int:
     space = load_space(args.space)
     if not isinstance(space, ControlSpace):
         raise CliError(f"{args.space} is a PC basis; similarity needs a control space (`python -m core build-space`)")
+    if args.find_example and args.a:
+        raise CliError("give either two materials A B or --find-example, not both (--find-example searches the "
+                       "library for its own three)")
     if args.find_example:
         try:
             ex = similarity.find_example(space, args.attribute, args.tolerance)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 from .common import CliError, add_data_options, data_dir, load_space, not_inside, writable_output
@@ -54,8 +55,15 @@ def cmd_info(args) -> int:
     print(info["label"])
     print(f"  library: {info['library']} materials; hull: {info['hull']['vertices']} vertices, "
           f"{info['hull']['facets']} facets; basis cells: {info['basis_cells']}")
+    print(textwrap.fill(", ".join(space.library_names), 110, initial_indent="  materials: ", break_on_hyphens=False,
+                        subsequent_indent="    "))
     for attribute, mse in info["cv_mse"].items():
         print(f"  {attribute:<10} CV MSE {mse:.4f}")
+    provenance = info["provenance"]
+    for key in sorted(provenance):  # what it was built from and how (--json gives it whole)
+        value = provenance[key]
+        text = json.dumps(value) if isinstance(value, (dict, list)) else str(value)
+        print(f"  {key}: {text if len(text) <= 100 else text[:97] + '...'}")
     return 0
 
 
@@ -70,7 +78,7 @@ def add_cli(sub) -> None:
     p.add_argument("--out", required=True, type=Path, help="output .npz file")
     p.set_defaults(func=cmd_build_default)
 
-    p = sub.add_parser("info", help="what a control space is: attributes, CV MSE, provenance")
-    p.add_argument("space", type=Path)
-    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("info", help="what a control space is: materials, attributes, CV MSE, provenance")
+    p.add_argument("space", type=Path, help="control space (.npz)")
+    p.add_argument("--json", action="store_true", help="print everything, the whole provenance included, as JSON")
     p.set_defaults(func=cmd_info)

@@ -41,8 +41,10 @@ class Box:
 
     def __post_init__(self):
         lo, hi = np.asarray(self.lo, dtype=np.float64), np.asarray(self.hi, dtype=np.float64)
-        if lo.shape != hi.shape or lo.ndim != 1 or not np.all(np.isfinite(lo)) or not np.all(np.isfinite(hi)):
-            raise ValueError(f"box bounds must be two finite vectors of one length, got {lo.shape} and {hi.shape}")
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise ValueError(f"box bounds must be two vectors of one length, got shapes {lo.shape} and {hi.shape}")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError(f"box bounds must be finite numbers, got {lo.tolist()} and {hi.tolist()}")
         if np.any(hi <= lo):
             raise ValueError(f"box upper bounds must exceed the lower ones (axes {np.flatnonzero(hi <= lo) + 1})")
         object.__setattr__(self, "lo", lo)
