@@ -104,7 +104,7 @@ def open_space(space: str | os.PathLike | None, cache_dir: Path, log: Log = _log
             return ControlSpace.load(path), {"source": "human", "data": str(root), "cache": str(path)}
         except ArtifactError as exc:
             log(f"rebuilding the human-rated space: {exc}")
-    log(f"building the human-rated space from {root} (several minutes, once)")
+    log(f"building the human-rated space from {root} (about half a minute, once)")
     built = build_human_space(root, log=lambda m: log("  " + m), workers=1)  # no fork in Blender
     built.save(path)
     return built, {"source": "human", "data": str(root), "cache": str(path)}

@@ -339,6 +339,14 @@ def write_exr(path: str | os.PathLike, rgb: np.ndarray, attributes: Mapping | No
 _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, RuntimeError,
                NotImplementedError, zlib.error, struct.error, OverflowError, KeyError, IndexError)
 _HINT = "rebuild it with the command that made it (see README), or point to another {kind} file"
+#: How messages name a kind of file: its ``kind`` field is a name for the code, not for people.
+_KIND_WORDS = {"pc-space": "PC basis", "control-space": "control space", "analytic-functionals": "Principled functionals",
+               "brdf-lut": "lookup texture", "attribute-predictor": "attribute predictor"}
+
+
+def kind_words(kind: str) -> str:
+    """What a file of ``kind`` is called in messages ("PC basis" for ``pc-space``); unknown kinds as they are."""
+    return _KIND_WORDS.get(kind, kind)
 _NOT_OURS = "not a .npz archive written by this project"
 
 
@@ -498,7 +506,7 @@ def load_npz_versions(path: str | os.PathLike, kind: str, versions: tuple[int, .
     ``(version, meta, arrays)``: the format version found (a reader migrating older files needs it).
     """
     path = Path(path)
-    hint = _HINT.format(kind=kind)
+    hint = _HINT.format(kind=kind_words(kind))
 
     def fail(message):
         return ArtifactError(f"{path}: {message}; {hint}")
@@ -509,8 +517,8 @@ def load_npz_versions(path: str | os.PathLike, kind: str, versions: tuple[int, .
             header = _read_header(archive, members, path, fail)
             found = header.get("kind")
             if found != kind:
-                shown = repr(found) if isinstance(found, str) else "no valid kind"
-                raise ArtifactError(f"{path}: holds {shown[:80]}, not a {kind!r}; pass a {kind} file")
+                shown = f"a {kind_words(found)[:80]}" if isinstance(found, str) else "no valid kind"
+                raise ArtifactError(f"{path}: holds {shown}, not a {kind_words(kind)}; pass a {kind_words(kind)} file")
             found_version = header.get("format_version")
             if found_version not in versions or isinstance(found_version, bool):
                 reads = "version " + " or ".join(map(str, versions))

@@ -328,6 +328,9 @@ def test_find_hdri(tmp_path):
     assert v.find_hdri(str(path)) == path
     with pytest.raises(ValueError, match="no HDRI 'nowhere'"):
         v.find_hdri("nowhere")
+    (tmp_path / "sky.hdr").write_bytes(b"#?RADIANCE")  # a file, but not an EXR: says so
+    with pytest.raises(ValueError, match="is not an OpenEXR"):
+        v.find_hdri(str(tmp_path / "sky.hdr"))
 
 
 def test_reuse_renders_renders_only_what_changed(analytic_cases, tmp_path):

@@ -72,8 +72,12 @@ def add_data_options(parser) -> None:
 
 
 def stderr_progress(done, total, label) -> None:
-    """A ``progress(done, total, label)`` callback drawing one ``\\r``-updated line on stderr."""
-    print(f"\r  [{done:3d}/{total}] {label:<32}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+    """A ``progress(done, total, label)`` callback: one ``\\r``-updated line on a terminal's stderr; into a
+    log (stderr not a terminal), a line per tenth of the work, so the log stays readable."""
+    if sys.stderr.isatty():
+        print(f"\r  [{done:3d}/{total}] {label:<32}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+    elif done >= total or done * 10 // max(total, 1) != (done - 1) * 10 // max(total, 1):
+        print(f"  [{done:3d}/{total}] {label}", file=sys.stderr, flush=True)
 
 
 def basis_of(space):

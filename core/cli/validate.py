@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import CoreError
 from ..render import validate
-from ..space.pca import PCSpace
+from .common import basis_of, load_space
 from ..upstream import store
 from ..upstream.layout import NBRDF, Upstream
 
@@ -58,8 +58,8 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="Cycles CPU threads (0: all)")
     p.add_argument("--noise-materials", type=int, default=2,
                    help="materials rendered with a second seed to measure Cycles' noise (default 2)")
-    p.add_argument("--basis", type=Path, help="a saved 5-component basis (.npz from build-basis) instead of "
-                   "building it from the upstream data (~15 s, 0.5 GB)")
+    p.add_argument("--basis", type=Path, help="a saved 5-component basis (.npz from build-basis, or a control space, "
+                   "whose basis is used) instead of building it from the upstream data (~15 s, 0.5 GB)")
     p.add_argument("--renderer", choices=("cycles", "numpy"), default="cycles",
                    help="'numpy': a noise-free stand-in for Cycles (checks the pipeline, not Blender)")
     p.add_argument("--reference-workers", type=int, default=0,
@@ -89,7 +89,7 @@ def cmd_validate(args) -> int:
     try:
         for h in args.hdri:
             validate.find_hdri(h)
-        space = PCSpace.load(args.basis) if args.basis is not None else None
+        space = basis_of(load_space(args.basis)) if args.basis is not None else None
         if space is not None:  # unknown material names fail now, not after the output folder is made
             names = validate.select_materials(space.training_names_, args.materials)
         elif not str(args.materials).strip().lower() == "all" and str(args.materials).strip().isdigit():
@@ -98,15 +98,19 @@ def cmd_validate(args) -> int:
         raise CoreError(str(exc)) from None
     validate.check_output_folder(out)
     if space is None:
+        from ..brdf import neural as nbrdf
         from ..space.basis import build_from_nbrdf
 
         root = store.resolve_data_dir((NBRDF,), allow_download=args.download)
+        try:  # the basis is trained on every material of the folder, by name: check the names before it
+            names = validate.select_materials([p.stem for p in nbrdf.list_materials(Upstream(root).nbrdf_dir)],
+                                              args.materials)
+        except (ValueError, OSError) as exc:
+            raise CoreError(str(exc)) from None
         log(f"building the 5-component basis from {root / 'merl_nbrdf'} (~15 s)")
         space = build_from_nbrdf(Upstream(root).nbrdf_dir)
-        try:
-            names = validate.select_materials(space.training_names_, args.materials)
-        except ValueError as exc:
-            raise CoreError(str(exc)) from None
+        if not set(names) <= set(space.training_names_):  # the folder changed while the basis was built
+            raise CoreError(f"{root / 'merl_nbrdf'} changed during the build; run validate again")
     cases = validate.merl_cases(space, names, log=log, workers=args.reference_workers)
     renderer = (validate.CyclesRenderer(args.samples, args.threads, log=log, runner=blender_runner(),
                                         baseline_samples=args.baseline_samples)

@@ -256,11 +256,13 @@ def _boxes(ax, groups, attributes, title, ylim):
 
 
 def fig_clusters(path_mean: Path, path_agreement: Path | None, names, scores, variance, attributes,
-                 source: str) -> str:
-    """Fig. 7: per-cluster box plots of scores (n, m) and, when given, rating variance (n, m) over materials."""
+                 source: str, score_label: str = "mean score") -> str:
+    """Fig. 7: per-cluster box plots of scores (n, m) and, when given, rating variance (n, m) over materials.
+
+    ``score_label`` heads the score panels: "mean score" for ratings, something else for a model's values."""
     clusters = np.array([cluster_of(n) for n in names])
     present = [c for c in CLUSTER_NAMES if np.any(clusters == c)]
-    for path, values, ylim, label in ((path_mean, scores, (0, 1), "mean score"),
+    for path, values, ylim, label in ((path_mean, scores, (0, 1), score_label),
                                       (path_agreement, variance, (0, 0.25), "agreement (variance)")):
         if path is None or values is None:
             continue
@@ -415,9 +417,11 @@ def build_report(out_dir, space: ControlSpace, data: RatingData | None = None, l
         measured = [i for i, n in enumerate(space.library_names) if n in set(space.basis.training_names_)]
         rows = measured or list(range(len(space.library_names)))
         x = coordinates(space.basis.to_lab(space.library_coefficients[rows]))
+        library = "the library materials the basis was learned from" if measured else "the library"
         caption = fig_clusters(out / "fig7_mean.png", None, [space.library_names[i] for i in rows],
                                space.attribute_values(x), None, attributes,
-                               f"the functionals' normalised values over the measured library of {space.label}")
+                               f"the functionals' normalised values over {library} of the space "
+                               f"{space.label}", score_label="functionals' value")
         figures.append(("fig7_mean.png", caption))
         missing.append("Fig. 7 agreement plots need the participants' individual ratings; the mean-score plots "
                        "show the functionals' values over the space's library instead of MOS")

@@ -132,6 +132,9 @@ def find_hdri(name: str) -> Path:
     path = Path(name)
     if path.suffix.lower() == ".exr" and path.is_file():
         return path.resolve()
+    if path.is_file():
+        raise ValueError(f"HDRI {name!r} is not an OpenEXR (.exr) file: give an .exr environment map or a bundled "
+                         f"name ({', '.join(p.stem for p in hdri.bundled_hdris()) or 'none'})")
     stem = path.stem if path.suffix.lower() == ".exr" else name
     for p in hdri.bundled_hdris():
         if p.stem == stem:
