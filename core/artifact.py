@@ -340,8 +340,9 @@ _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, Valu
                NotImplementedError, zlib.error, struct.error, OverflowError, KeyError, IndexError)
 _HINT = "rebuild it with the command that made it (see README), or point to another {kind} file"
 #: How messages name a kind of file: its ``kind`` field is a name for the code, not for people.
-_KIND_WORDS = {"pc-space": "PC basis", "control-space": "control space", "analytic-functionals": "Principled functionals",
-               "brdf-lut": "lookup texture", "attribute-predictor": "attribute predictor"}
+_KIND_WORDS = {"pc-space": "PC basis", "control-space": "control space",
+               "analytic-functionals": "Principled functionals", "brdf-lut": "lookup texture",
+               "attribute-predictor": "attribute predictor"}
 
 
 def kind_words(kind: str) -> str:
