@@ -74,7 +74,7 @@ def on_attribute_changed(material, name: str) -> None:
 
 
 def on_colour_changed(material) -> None:
-    """``update`` callback of hue shift and saturation: schedule a re-bake."""
+    """``update`` callback of hue shift, saturation and lightness: schedule a re-bake."""
     if _writing or material is None or material.perceptual.space_kind == 'NONE':
         return
     schedule(material)

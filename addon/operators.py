@@ -383,7 +383,8 @@ class APPEARANCE_OT_release_slider(MaterialOperator, Operator):
     attribute: StringProperty(name="Attribute", options={'HIDDEN', 'SKIP_SAVE'},
                               description="Key of the attribute whose slider to release")
 
-    @material_operator(ValueError)  # an attribute the space lacks, a damaged stored state
+    # An attribute the space lacks, a damaged stored state, an edit made in another build of the space.
+    @material_operator(ValueError, session.SpaceError)
     def execute(self, context, material, loaded):
         if not live.release(material, loaded, self.attribute):
             self.report({'WARNING'}, f"The {self.attribute} slider is not set: nothing to release")

@@ -1,7 +1,8 @@
-"""Checks on a command's output paths, run before any work: can it be written, is it one of the inputs.
+"""Checks on a command's arguments, run before any work: can an output path be written, is it one of the
+inputs, is a number within its range.
 
 Stdlib only (``fetch-data`` runs where numpy may not be imported yet). Each check raises
-:class:`~core.errors.UsageError` with one line naming the option, the path and what to do.
+:class:`~core.errors.UsageError` with one line naming the option, the path or value and what to do.
 
 Missing parent folders are *accepted*: the atomic writer creates them (``artifact.atomic_path`` makes
 parents), so a check refuses only what cannot work. Nothing is created or changed on disk by a check.
@@ -9,11 +10,27 @@ parents), so a check refuses only what cannot work. Nothing is created or change
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
 
 from .errors import UsageError
+
+
+def in_range(value, option: str, low=None, high=None, *, integer: bool = False):
+    """``value`` if it is a finite number within ``[low, high]`` (either bound may be None); else UsageError."""
+    if value is None:
+        return None
+    ok = math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
+    if not ok:
+        fmt = "{:d}" if integer else "{:g}"
+        lo, hi = (None if v is None else fmt.format(v) for v in (low, high))
+        bounds = (f"between {lo} and {hi}" if lo is not None and hi is not None
+                  else f"at least {lo}" if lo is not None else f"at most {hi}")
+        kind = "an integer" if integer else "a number"
+        raise UsageError(f"{option} {value!r}: must be {kind} {bounds}")
+    return value
 
 
 def writable_output(path, option: str, *, folder: bool = False) -> Path:

@@ -58,6 +58,7 @@ def _write(tmp_path, data):
         ({"recipe": {"targets": {}, "saturation": 2.5}}, r"recipe.saturation must be a number in \[0.0, 2.0\]"),
         ({"recipe": {"targets": {}, "lightness": 21}}, r"recipe.lightness must be a number in \[0.05, 20.0\]"),
         ({"recipe": {"targets": {}, "hue_shift_deg": 361}}, "recipe.hue_shift_deg"),
+        ({"recipe": {"targets": {}, "lightness": 10**400}}, r"got 1000000000000000000000000000000000000\.\.\.; see"),
         ({"result": {"lab": [[1, 2]]}}, "result.lab"),
     ],
 )

@@ -34,8 +34,8 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
 
-from core.cli.common import CliError, in_range, writable_output  # noqa: E402  (pure numpy: no bpy yet)
-from core.errors import CoreError  # noqa: E402
+from core.errors import CoreError, UsageError  # noqa: E402  (stdlib only: no bpy yet)
+from core.outputs import in_range, writable_output  # noqa: E402
 
 REPO_MODULE = "pm_demo"  # the temporary user repository: the add-on is bl_ext.pm_demo.perceptual_materials
 EXTENSION_ID = "perceptual_materials"
@@ -102,7 +102,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def check_settings(args: argparse.Namespace) -> None:
     """The settings a user can get wrong on their own, checked before a whole Blender starts (one
-    :class:`CliError` line). Names of materials, attributes and HDRIs need the space or Blender: the
+    :class:`UsageError` line). Names of materials, attributes and HDRIs need the space or Blender: the
     demo checks those itself, also in one line."""
     in_range(args.target, "--target", 0.0, 1.0)
     in_range(args.steps, "--steps", 2, 100, integer=True)
@@ -113,7 +113,7 @@ def check_settings(args: argparse.Namespace) -> None:
     for option, path in (("--space", args.space if args.space not in (None, "default", "human") else None),
                          ("--zip", args.zip)):
         if path is not None and not Path(path).is_file():
-            raise CliError(f"{option} {path}: no such file" + ("; or name 'default' or 'human'" if option == "--space"
+            raise UsageError(f"{option} {path}: no such file" + ("; or name 'default' or 'human'" if option == "--space"
                                                                  else ""))
 
 

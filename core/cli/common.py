@@ -1,18 +1,18 @@
-"""What every sub-command shares: the usage error, number checks, the data root, the input files.
+"""What every sub-command shares: the usage error, the data root, the input files.
 
-The path checks live in :mod:`core.outputs` (stdlib only, so ``fetch-data`` can run them before numpy is
-imported) and the file sources in :mod:`core.space.sources` (shared with the add-on); both are imported
-here under the names the sub-commands use.
+The argument checks (paths, number ranges) live in :mod:`core.outputs` (stdlib only, so ``fetch-data``
+and the demo can run them before numpy or Blender is imported) and the file sources in
+:mod:`core.space.sources` (shared with the add-on); both are imported here under the names the
+sub-commands use.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
 from ..errors import UsageError as CliError  # the name the sub-commands raise
-from ..outputs import not_an_input, not_inside, writable_output
+from ..outputs import in_range, not_an_input, not_inside, writable_output
 from ..space.sources import load_space, project_file
 from ..upstream import store
 
@@ -30,21 +30,6 @@ __all__ = [
     "stderr_progress",
     "writable_output",
 ]
-
-
-def in_range(value, option: str, low=None, high=None, *, integer: bool = False):
-    """``value`` if it is a finite number within ``[low, high]`` (either bound may be None); else CliError."""
-    if value is None:
-        return None
-    ok = math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
-    if not ok:
-        fmt = "{:d}" if integer else "{:g}"
-        lo, hi = (None if v is None else fmt.format(v) for v in (low, high))
-        bounds = (f"between {lo} and {hi}" if lo is not None and hi is not None
-                  else f"at least {lo}" if lo is not None else f"at most {hi}")
-        kind = "an integer" if integer else "a number"
-        raise CliError(f"{option} {value!r}: must be {kind} {bounds}")
-    return value
 
 
 def one_line(message) -> str:

@@ -82,7 +82,8 @@ def _fail(source, message):
 
 def _number(value, where, source, lo=-math.inf, hi=math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (lo <= value <= hi):
-        _fail(source, f"{where} must be a number in [{lo}, {hi}], got {value!r}")
+        shown = repr(value)
+        _fail(source, f"{where} must be a number in [{lo}, {hi}], got {shown if len(shown) <= 40 else shown[:37] + '...'}")
     return float(value)
 
 

@@ -125,10 +125,10 @@ def cell_measure(cells: np.ndarray) -> np.ndarray:
 
 
 def mean_reflectance(basis, coefficients: np.ndarray, stride: int = LIVE_STRIDE) -> np.ndarray:
-    """Direction-averaged reflectance (3,) (R, G, B, linear) of coefficients (K, 3): the mean of
-    rho cos(theta_i) cos(theta_o) (1/sr) over the pairs of directions of every ``stride``-th basis
-    cell (the valid ones), each weighted by its measure (:func:`cell_measure`): what a uniformly lit
-    object reflects, on average, towards every view.
+    """Direction-averaged reflectance (3,) (R, G, B, linear) of coefficients (K, 3): the mean of rho
+    (1/sr) over the pairs of directions of every ``stride``-th basis cell (the valid ones), each weighted
+    by its measure (:func:`cell_measure`) times cos(theta_i) cos(theta_o): what a uniformly lit object
+    reflects, on average, towards every view (up to a constant factor).
 
     Its luminance (:data:`core.brdf.colour.RGB_TO_XYZ` row 1) is what the colour controls keep or scale, its
     channel ratios the chromaticity they set.
@@ -321,9 +321,10 @@ def _colour(hue_shift_deg, saturation, lightness) -> tuple[float, float, float]:
     :data:`core.limits.SATURATION`, lightness > 0."""
     hue = _number(hue_shift_deg, "hue_shift_deg")
     saturation = _number(saturation, "saturation", *limits.SATURATION)
-    lightness = _number(lightness, "lightness", 0.0)
-    if lightness <= 0.0:
-        raise EditStateError(f"lightness must be a positive number (1 keeps the material), got {lightness}")
+    if isinstance(lightness, bool) or not isinstance(lightness, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(lightness) or lightness <= 0.0:
+        raise EditStateError(f"lightness must be a positive number (1 keeps the material), got {lightness!r}")
+    lightness = float(lightness)
     return hue, saturation, lightness
 
 
