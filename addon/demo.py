@@ -167,16 +167,6 @@ def plan_edits(space: ControlSpace, material: str, attribute: str, target: float
 # Baking and rendering (bpy)
 
 
-def find_hdri(name: str | None) -> Path:
-    """A bundled HDRI (``courtyard.exr`` unless ``name`` picks another of :func:`core.render.hdri.bundled_hdris`)."""
-    found = {p.name: p for p in core_hdri.bundled_hdris()}
-    wanted = name or DEFAULT_HDRI
-    wanted = wanted if wanted.endswith(".exr") else wanted + ".exr"
-    if wanted not in found:
-        raise FileNotFoundError(f"no bundled HDRI {wanted!r}; available: {', '.join(sorted(found)) or 'none'}")
-    return found[wanted]
-
-
 def render_steps(space: ControlSpace, plan: list[Step], hdri_path: Path, resolution: int, samples: int,
                  log: Log = _log) -> dict:
     """Bake each step into its own lookup node group and material, render it; fill ``step.image``.
@@ -368,8 +358,8 @@ def run(
     """
     started = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     cache = Path(cache_dir) if cache_dir is not None else out.parent / "cache"
+    hdri_path = core_hdri.find_hdri(hdri or DEFAULT_HDRI)  # names first: a bad one leaves nothing behind
     timings: dict[str, float] = {}
 
     began = time.perf_counter()
@@ -384,8 +374,8 @@ def run(
     log(f"{material}: {attribute} {plan[0].attributes[attribute]:.3f} -> "
         + ", ".join(f"{s.attributes[attribute]:.3f}" for s in plan[1:]) + f" (targets up to {target})")
 
+    out.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
-    hdri_path = find_hdri(hdri)
     render = render_steps(control, plan, hdri_path, resolution, samples, log)
     timings["bake_and_render_s"] = time.perf_counter() - began
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..core import limits
 from ..core.edit import presets as core_presets
-from ..core.edit.state import EditState
+from ..core.edit.state import EditState, EditStateError
 from ..core.space.control import coordinates
 from . import guard, nodes, plot, session, stored
 from .stored import check_stored, current_lab, stored_state_problem
@@ -187,6 +187,21 @@ def mark_units(props) -> None:
     props[UNITS_KEY] = UNITS_VERSION
 
 
+def clamp_saturation(props) -> bool:
+    """Bring a saturation above :data:`core.limits.SATURATION` (saved when it allowed up to 10) down to it;
+    True if it did. RNA returns a stored value beyond the property's ``max`` as it is, and the core
+    refuses it, so without this every solve of such a file would fail. The look is re-baked at the new
+    value by the next solve; beyond 2 the old one had lost its luminance anyway."""
+    high = limits.SATURATION[1]
+    raw = props.get("saturation")
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool) and raw > high:
+        with writing():
+            props.saturation = high
+        _set_status(props, f"saturation {raw:g} lowered to {high:g}, its limit now")
+        return True
+    return False
+
+
 def migrate_units() -> int:
     """Convert ``hue_shift`` of materials saved before it was an angle (degrees) to radians; return how many.
 
@@ -305,18 +320,19 @@ def update(material, loaded, look: bool = True) -> bool:
 def release(material, loaded, name: str) -> bool:
     """Let the slider of attribute ``name`` follow the solve again (:meth:`EditState.release`): the state is
     solved from the start for the sliders still set, written back and re-baked. Slider moves not solved
-    yet are solved first, so none is lost. False when the slider was not set (nothing changes).
+    yet are solved first, so none is lost. False, with nothing changed, when the slider is not set.
 
     Raises :class:`session.SpaceError` as :func:`update` does, and the core's ``EditStateError`` for an
     attribute the space lacks.
     """
     props = material.perceptual
+    if name not in loaded.space.attributes:
+        raise EditStateError(f"cannot release unknown attribute {name!r}; known: {', '.join(loaded.space.attributes)}")
+    if not props.source or not stored.is_targeted(props, name):
+        return False
     update(material, loaded, look=False)
     state = edit_state(material, loaded)
-    was_set = name in state.targets
-    state.release(name)  # checks the name
-    if not was_set:
-        return False
+    state.release(name)
     with writing():
         stored.set_targeted(props, name, False)
     label = loaded.space.vocabulary[name].shown_label
@@ -587,6 +603,7 @@ def after_load() -> None:
     plot.clear()
     for material in _edited_materials():
         props = material.perceptual
+        clamp_saturation(props)
         problem = stored_state_problem(props)
         if problem is not None:
             _set_status(props, problem)

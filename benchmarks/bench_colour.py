@@ -14,7 +14,7 @@ add-on, the presets and the command line apply it (:func:`core.edit.state.colour
 3. Attributes under lightness 0.5 and 2: Bright's median move, the share of materials where Bright moves
    most, and the largest move of the other attributes (median and max).
 4. Luminance under all three at once, at the ends of their ranges (hues 90 and 180, saturation 0 and 2,
-   lightness 0.05 and 20): the luminance against the material's times the lightness, as in 1.
+   lightness 0.05 and 20): the luminance against the material's times the lightness, per lightness.
 """
 
 from __future__ import annotations
@@ -82,13 +82,14 @@ def main(argv=None) -> int:
               f"{100 * np.mean(np.abs(moves[:, k]) >= others):.0f}% of materials; the largest other move: "
               f"median {np.median(others):.3f}, max {others.max():.3f}")
 
-    print("\n4. luminance under hue, saturation and lightness together (hues 90, 180; s 0, 2; f 0.05, 20):")
-    factors = np.array([luminance_of(space, state.colour_adjusted(space.basis, lab, hue, saturation, lightness))
-                        / (lightness * y) for hue in (90.0, 180.0) for saturation in (0.0, 2.0)
-                        for lightness in (0.05, 20.0) for lab, y in zip(labs, before)])
-    worst = float(np.max(np.maximum(factors, 1.0 / factors)))
-    print(f"  {int(np.sum(np.abs(factors - 1.0) > 0.03))} of {len(factors)} edits off by more than 3%; "
-          f"worst factor {worst:.4g}")
+    print("\n4. luminance under hue, saturation and lightness together (hues 90, 180; s 0, 2):")
+    for lightness in (0.05, 20.0):
+        factors = np.array([luminance_of(space, state.colour_adjusted(space.basis, lab, hue, saturation, lightness))
+                            / (lightness * y) for hue in (90.0, 180.0) for saturation in (0.0, 2.0)
+                            for lab, y in zip(labs, before)])
+        worst = float(np.max(np.maximum(factors, 1.0 / factors)))
+        print(f"  f = {lightness}: {int(np.sum(np.abs(factors - 1.0) > 0.03))} of {len(factors)} edits off by more "
+              f"than 3%; worst factor {worst:.4g}")
     return 0
 
 

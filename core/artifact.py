@@ -338,16 +338,16 @@ def write_exr(path: str | os.PathLike, rgb: np.ndarray, attributes: Mapping | No
 # Errors zipfile and zlib raise on damaged archives (bad directory, CRC, unsupported or encrypted members).
 _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, RuntimeError,
                NotImplementedError, zlib.error, struct.error, OverflowError, KeyError, IndexError)
-_HINT = "rebuild it with the command that made it (see README), or point to another {kind} file"
-#: How messages name a kind of file: its ``kind`` field is a name for the code, not for people.
-_KIND_WORDS = {"pc-space": "PC basis", "control-space": "control space",
-               "analytic-functionals": "Principled functionals", "brdf-lut": "lookup texture",
-               "attribute-predictor": "attribute predictor"}
+_HINT = "rebuild it with the command that made it (see README), or point to another file holding {kind}"
+#: How messages name what a file of a kind holds: its ``kind`` field is a name for the code, not for people.
+_KIND_WORDS = {"pc-space": "a PC basis", "control-space": "a control space",
+               "analytic-functionals": "Principled functionals", "brdf-lut": "a lookup texture",
+               "attribute-predictor": "an attribute predictor"}
 
 
 def kind_words(kind: str) -> str:
-    """What a file of ``kind`` is called in messages ("PC basis" for ``pc-space``); unknown kinds as they are."""
-    return _KIND_WORDS.get(kind, kind)
+    """What a file of ``kind`` holds, in words for messages ("a PC basis" for ``pc-space``)."""
+    return _KIND_WORDS.get(kind, f"kind {kind!r}")
 _NOT_OURS = "not a .npz archive written by this project"
 
 
@@ -518,8 +518,9 @@ def load_npz_versions(path: str | os.PathLike, kind: str, versions: tuple[int, .
             header = _read_header(archive, members, path, fail)
             found = header.get("kind")
             if found != kind:
-                shown = f"a {kind_words(found)[:80]}" if isinstance(found, str) else "no valid kind"
-                raise ArtifactError(f"{path}: holds {shown}, not a {kind_words(kind)}; pass a {kind_words(kind)} file")
+                shown = kind_words(found[:80]) if isinstance(found, str) else "no valid kind"
+                wanted = kind_words(kind)
+                raise ArtifactError(f"{path}: holds {shown}, not {wanted}; pass a file holding {wanted}")
             found_version = header.get("format_version")
             if found_version not in versions or isinstance(found_version, bool):
                 reads = "version " + " or ".join(map(str, versions))

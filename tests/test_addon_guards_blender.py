@@ -305,9 +305,10 @@ def _():
 def _():
     live.schedule(mat)  # "guarded_callbacks" left a slider change unsolved: solve it, so nothing is pending
     live.flush()
-    old, new = mat.copy(), mat.copy()
-    old.name, new.name = "PM Old Hue", "PM New Hue"
-    old.use_fake_user = new.use_fake_user = True  # a material without users is not saved
+    old, new, saturated = mat.copy(), mat.copy(), mat.copy()
+    old.name, new.name, saturated.name = "PM Old Hue", "PM New Hue", "PM Old Saturation"
+    old.use_fake_user = new.use_fake_user = saturated.use_fake_user = True  # a material without users is not saved
+    saturated.perceptual["saturation"] = 5.0  # allowed up to 10 before; RNA would read it back as it is
     # The old add-on's file: hue_shift a plain float in degrees, no units marker, an edit in a space.
     old.perceptual["hue_shift"] = 40.0
     if "units_version" in old.perceptual:
@@ -323,7 +324,12 @@ def _():
                     "lab": list(bpy.data.materials[name].perceptual.lab),
                     "marker": bpy.data.materials[name].perceptual.get("units_version"),
                     "pending": name in live.pending()} for name in before}
-    return {"before": before, "after": after}
+    loaded = bpy.data.materials["PM Old Saturation"]
+    clamped = {"saturation": loaded.perceptual.saturation, "status": loaded.perceptual.status}
+    loaded.perceptual.glossy = min(1.0, loaded.perceptual.glossy + 0.05)  # a slider move solves again
+    live.flush()
+    clamped["status_after_move"] = loaded.perceptual.status
+    return {"before": before, "after": after, "clamped": clamped}
 
 
 bh.emit(result)
@@ -538,6 +544,12 @@ def test_a_hue_shift_saved_in_degrees_is_read_as_radians_once(guards):
     assert new["hue"] == pytest.approx(math.radians(40.0), abs=1e-6) and new["marker"] == 2  # not converted again
     for name, state in s["after"].items():  # nothing else moved, nothing to solve
         assert state["lab"] == pytest.approx(s["before"][name]["lab"], abs=1e-6) and not state["pending"], name
+
+
+def test_a_saturation_saved_beyond_its_limit_is_lowered_on_load_and_edits_go_on(guards):
+    c = steps(guards, "old_hue_units")["clamped"]
+    assert c["saturation"] == pytest.approx(2.0) and c["status"] == "saturation 5 lowered to 2, its limit now"
+    assert c["status_after_move"].startswith(("target reached", "not reached")), c["status_after_move"]
 
 
 def test_no_tracebacks_in_blender_output(guards):

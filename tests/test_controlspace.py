@@ -235,6 +235,27 @@ def test_cli_info_and_edit(space, space_file, tmp_path, capsys):
     assert "--lightness -1.0: must be a number between 0.05 and 20" in capsys.readouterr().err
 
 
+def test_cli_edit_marks_holds_and_says_when_they_stopped_the_target(space, space_file, capsys):
+    from core.edit.state import EditState
+
+    # A target the edit reaches without holds, and a heavy hold on another attribute that stops it.
+    for name in space.library_names:
+        free = EditState.from_library(space, name)
+        free.set_attributes({"glossy": 0.95})
+        held = EditState.from_library(space, name, hold={"matte": 1000.0})
+        held.set_attributes({"glossy": 0.95})
+        if free.reached and not held.reached:
+            break
+    else:
+        pytest.skip("no library material whose glossy target a matte hold stops")
+    argv = ["edit", str(space_file), "--material", name, "--set", "glossy=0.95"]
+    assert main([*argv, "--hold", "matte=1000"]) == 0
+    out = capsys.readouterr().out
+    assert "<- held (weight 1000)" in out and "holding matte stopped it (without the holds it is reached" in out
+    assert main([*argv, "--hold", "matte=1000", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["hold"] == {"matte": 1000.0}
+
+
 def test_cli_edit_errors(space_file, capsys):
     assert main(["edit", str(space_file), "--material", "nope", "--set", "glossy=0.5"]) == 1
     assert "no material 'nope'" in capsys.readouterr().err

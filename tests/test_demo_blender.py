@@ -62,11 +62,13 @@ DEMO = str(blender_helpers.REPO_ROOT / "tools" / "demo_blender.py")
     (["--resolution", "0"], "--resolution 0: must be an integer between 8 and 4096"),
     (["--space", "no-such.npz"], "--space no-such.npz: no such file; or name 'default' or 'human'"),
     (["--zip", "no-such.zip"], "--zip no-such.zip: no such file"),
+    (["--hdri", "no-such"], "no HDRI 'no-such': give an EXR path or a bundled name ("),
 ])
 def test_bad_settings_end_in_one_line_before_blender_starts(tmp_path, args, message):
     proc = subprocess.run([sys.executable, DEMO, "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"),
                            *args], capture_output=True, text=True, timeout=120, cwd=str(tmp_path))
-    assert proc.returncode == 1 and proc.stderr.splitlines() == [f"error: {message}"], proc.stderr
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 1 and len(lines) == 1 and lines[0].startswith(f"error: {message}"), proc.stderr
     assert "installing" not in proc.stdout  # Blender was never started
     assert not (tmp_path / "out").exists()
 

@@ -137,8 +137,9 @@ def test_status_says_how_the_solve_ended(space):
     (lambda s: s.set_attribute("metallic", float("nan")), r"must be a finite number in \[0, 1\]"),
     (lambda s: s.set_colour(lightness=0.0), "lightness must be a positive number"),
     (lambda s: s.set_colour(lightness=float("nan")), "lightness must be a positive number"),
-    (lambda s: s.set_colour(saturation=-1.0), "saturation must be a finite number"),
-    (lambda s: s.set_colour(saturation=2.5), r"saturation must be a finite number in \[0, 2\]"),
+    (lambda s: s.set_colour(saturation=-1.0), r"saturation must be a number in \[0, 2\]"),
+    (lambda s: s.set_colour(saturation=2.5), r"saturation must be a number in \[0, 2\]"),
+    (lambda s: s.set_colour(saturation="2"), "saturation must be a number, got .2."),
     (lambda s: s.set_colour(hue_shift_deg=float("inf")), "hue_shift_deg must be a finite number"),
 ])
 def test_bad_inputs_are_refused_before_anything_changes(space, call, message):

@@ -140,7 +140,7 @@ def test_load_rejects_wrong_kind_version_and_tampering(space, tmp_path):
         arrays = {k: f[k] for k in f.files if k != "__header__"}
         header = json.loads(f["__header__"].tobytes())
     save_npz(tmp_path / "kind.npz", "control-space", FORMAT_VERSION, header["meta"], arrays)
-    with pytest.raises(ArtifactError, match="not a PC basis; pass a PC basis file"):
+    with pytest.raises(ArtifactError, match="holds a control space, not a PC basis; pass a file holding a PC"):
         PCSpace.load(tmp_path / "kind.npz")
     save_npz(tmp_path / "version.npz", KIND, FORMAT_VERSION + 1, header["meta"], arrays)
     with pytest.raises(ArtifactError, match="format version"):

@@ -158,8 +158,15 @@ def _():
         stand_in = types.SimpleNamespace(attribute=name, report=lambda kind, m: reports.append([sorted(kind)[0], m]))
         errors[name] = {"returned": sorted(cls.execute(stand_in, bpy.context)), "reports": reports}
     bpy.ops.appearance.principled_release(attribute="metallic")
+    none_set = {"props": props_state(mat), "targeted": list(p.targeted)}
+    # Two set again, then the node changed by hand: a pin starts the edit again at the node, keeping it.
+    p.glossy, p.metallic = 0.6, 0.3
+    node = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    node.inputs["Roughness"].default_value = 0.85
+    bpy.ops.appearance.principled_release(attribute="glossy")
+    by_hand = {"targeted": list(p.targeted), "status": p.status, "roughness": node_state(mat)["roughness"]}
     return {"drawn": drawn, "start": start, "alone": alone, "returned": returned, "released": released,
-            "errors": errors, "none_set": {"props": props_state(mat), "targeted": list(p.targeted)}}
+            "errors": errors, "none_set": none_set, "by_hand": by_hand}
 
 
 @step("hand_edit")
@@ -389,6 +396,9 @@ def test_a_pinned_slider_releases_and_the_others_are_solved_alone(run):
     assert none_set["props"]["base"] == pytest.approx(start["base_color"], abs=1e-6)
     assert (none_set["props"]["metallic"], none_set["props"]["roughness"], none_set["props"]["specular"]) == \
         pytest.approx((start["metallic"], start["roughness"], start["specular"]), abs=1e-6)
+    by_hand = s["by_hand"]
+    assert not any(by_hand["targeted"]) and by_hand["status"].startswith("The node was changed by hand")
+    assert by_hand["roughness"] == pytest.approx(0.85, abs=1e-6)
 
 
 def test_a_change_to_the_node_by_hand_starts_the_edit_again_there(run):

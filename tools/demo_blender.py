@@ -34,8 +34,9 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
 
-from core.errors import CoreError, UsageError  # noqa: E402  (stdlib only: no bpy yet)
+from core.errors import CoreError, UsageError  # noqa: E402  (no bpy yet)
 from core.outputs import in_range, writable_output  # noqa: E402
+from core.render.hdri import find_hdri  # noqa: E402
 
 REPO_MODULE = "pm_demo"  # the temporary user repository: the add-on is bl_ext.pm_demo.perceptual_materials
 EXTENSION_ID = "perceptual_materials"
@@ -95,21 +96,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=5, help="slider positions, start included (default 5)")
     parser.add_argument("--resolution", type=int, default=128, help="render size in pixels (default 128)")
     parser.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel (default 32)")
-    parser.add_argument("--hdri", default=None, help="bundled HDRI name (default courtyard)")
+    parser.add_argument("--hdri", default=None, help="bundled HDRI name or an .exr file (default courtyard)")
     parser.add_argument("--zip", type=Path, default=None, help="install this extension zip instead of building one")
     return parser.parse_args(argv)
 
 
 def check_settings(args: argparse.Namespace) -> None:
     """The settings a user can get wrong on their own, checked before a whole Blender starts (one
-    :class:`UsageError` line). Names of materials, attributes and HDRIs need the space or Blender: the
-    demo checks those itself, also in one line."""
+    :class:`UsageError` line). Names of materials and attributes need the space: the demo checks those
+    itself, also in one line, before it writes anything."""
     in_range(args.target, "--target", 0.0, 1.0)
     in_range(args.steps, "--steps", 2, 100, integer=True)
     in_range(args.resolution, "--resolution", 8, 4096, integer=True)
     in_range(args.samples, "--samples", 1, 65536, integer=True)
     writable_output(args.out, "--out", folder=True)
     writable_output(args.cache, "--cache", folder=True)
+    find_hdri(args.hdri or "courtyard")
     for option, path in (("--space", args.space if args.space not in (None, "default", "human") else None),
                          ("--zip", args.zip)):
         if path is not None and not Path(path).is_file():

@@ -122,8 +122,10 @@ def on_slider(material, name: str) -> None:
 
 def release(material, name: str) -> bool:
     """Let slider ``name`` follow the solve again: it stops being a target, and the parameters are solved
-    from the start for the sliders still set (the start itself when none is). False when it was not set,
-    or when the functionals file or the node is gone (said in the status)."""
+    from the start for the sliders still set (the start itself when none is). After a change to the
+    node by hand the edit starts again at the node, as at a slider move, so then no slider is set and
+    the node keeps the change. False when it was not set, or when the functionals file or the node is
+    gone (said in the status)."""
     props = material.perceptual_principled
     if not props.enabled or not props.targeted[ATTRIBUTES.index(name)]:
         return False

@@ -117,9 +117,9 @@ def cmd_edit(args) -> int:
         where = " on the boundary of the space" if outcome.at_boundary else ""
         if outcome.reached:
             print(f"  target reached{where}")
-        elif hold:
-            print(f"  target not reached: the closest the space allows{where} while holding "
-                  f"{', '.join(hold)} (fewer holds or lower weights reach further)")
+        elif hold and _reached_without_holds(space, lab, source, targets, args):
+            print(f"  target not reached: holding {', '.join(hold)} stopped it (without the holds it is reached; "
+                  "lower weights reach further)")
         else:
             print(f"  target not reached: the closest from this start{where}")
         if args.lightness != 1.0:
@@ -127,6 +127,15 @@ def cmd_edit(args) -> int:
     if args.export:
         print(f"  wrote {args.export}")
     return 0
+
+
+def _reached_without_holds(space, lab, source, targets, args) -> bool:
+    """Whether the same edit without its holds reaches its targets: then the holds, not the space, stopped it."""
+    from ..edit.state import EditState
+
+    free = EditState(space, lab, source, slide=not args.no_slide)
+    free.set_attributes(targets)
+    return free.reached
 
 
 def add_cli(sub) -> None:

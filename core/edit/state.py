@@ -320,12 +320,14 @@ def _colour(hue_shift_deg, saturation, lightness) -> tuple[float, float, float]:
     """The colour controls checked as :func:`colour_adjusted` needs them: finite hue, saturation in
     :data:`core.limits.SATURATION`, lightness > 0."""
     hue = _number(hue_shift_deg, "hue_shift_deg")
-    saturation = _number(saturation, "saturation", *limits.SATURATION)
-    if isinstance(lightness, bool) or not isinstance(lightness, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(lightness) or lightness <= 0.0:
-        raise EditStateError(f"lightness must be a positive number (1 keeps the material), got {lightness!r}")
-    lightness = float(lightness)
-    return hue, saturation, lightness
+    for name, value in (("saturation", saturation), ("lightness", lightness)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise EditStateError(f"{name} must be a number, got {value!r}")
+    try:
+        _check_factors(float(lightness), float(saturation))
+    except ValueError as exc:
+        raise EditStateError(str(exc)) from None
+    return hue, float(saturation), float(lightness)
 
 
 def _sliders(values: Mapping[str, float]) -> dict[str, float]:
@@ -434,9 +436,14 @@ class EditState:
         kept = {n: v for n, v in self.targets.items() if n not in names}
         if len(kept) == len(self.targets):
             return None
-        self.targets = {}
         if kept:
-            return self.set_attributes(kept)
+            targets, self.targets = self.targets, {}
+            try:
+                return self.set_attributes(kept)
+            except Exception:
+                self.targets = targets  # a failed solve changes nothing
+                raise
+        self.targets = {}
         self.lab = self.start.copy()
         self.sliders = _sliders(self.start_attributes())
         self.reached, self.at_boundary = True, False

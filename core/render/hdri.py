@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..artifact import write_exr as _write_exr
+from ..errors import UsageError
 
 __all__ = [
     "bundled_hdris",
@@ -128,6 +129,25 @@ def bundled_hdris() -> list[Path]:
     for location in spec.submodule_search_locations:
         found.extend(Path(location).glob("*/datafiles/studiolights/world/*.exr"))
     return sorted(found, key=lambda p: (p.name, str(p)))
+
+
+def find_hdri(name: str) -> Path:
+    """The path of an HDRI: a bundled one by name (``"courtyard"`` or ``"courtyard.exr"``) or an EXR path.
+
+    Raises :class:`~core.errors.UsageError` (a ``ValueError``) listing the bundled names when it is neither.
+    """
+    path = Path(name)
+    if path.suffix.lower() == ".exr" and path.is_file():
+        return path.resolve()
+    if path.is_file():
+        raise UsageError(f"HDRI {name!r} is not an OpenEXR (.exr) file: give an .exr environment map or a bundled "
+                         f"name ({', '.join(p.stem for p in bundled_hdris()) or 'none'})")
+    stem = path.stem if path.suffix.lower() == ".exr" else name
+    for p in bundled_hdris():
+        if p.stem == stem:
+            return p
+    bundled = ", ".join(p.stem for p in bundled_hdris()) or "none (the bpy wheel is not installed)"
+    raise UsageError(f"no HDRI {name!r}: give an EXR path or a bundled name ({bundled})")
 
 
 # --------------------------------------------------------------------------------------------------

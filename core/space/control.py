@@ -246,6 +246,7 @@ class ControlSpace:
             "cv_mse": dict(zip(self.attributes, np.round(self.functionals.cv_mse_, 5).tolist())),
             "hull": {"vertices": int(len(self.hull.vertices_)), "facets": int(len(self.hull.A_))},
             "library": len(self.library_names),
+            "materials": list(self.library_names),
             "basis_cells": int(len(self.basis.cells_)),
             "provenance": self.provenance,
             "fingerprint": self.fingerprint(),

@@ -38,7 +38,8 @@ as in :mod:`.render`; BRDFs are ``f(wi, wo) -> (N, 3)`` in 1/sr in the local sha
 
 from __future__ import annotations
 
-from .cases import MaterialCase, find_hdri, merl_cases, select_materials
+from ..hdri import find_hdri
+from .cases import MaterialCase, merl_cases, select_materials
 from .quadrature import (
     BASE_HEIGHT,
     CONE,

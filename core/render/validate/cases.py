@@ -6,9 +6,7 @@ import time
 from collections.abc import Callable
 from contextlib import closing
 from dataclasses import dataclass, field
-from pathlib import Path
 
-from .. import hdri
 from .. import reference as render_mod
 from ...bake.lobes import Bake, BakeBasis, bake_error, fit, fit_principled
 from ...space.basis import one_blas_thread
@@ -123,21 +121,3 @@ def _logged(results, names, log):
                 f"Principled {principled['relative_error']:.3f}")
         yield k, fitted
 
-
-def find_hdri(name: str) -> Path:
-    """The path of an HDRI: a bundled one by name (``"courtyard"`` or ``"courtyard.exr"``) or an EXR path.
-
-    Raises ``ValueError`` listing the bundled names when it is neither.
-    """
-    path = Path(name)
-    if path.suffix.lower() == ".exr" and path.is_file():
-        return path.resolve()
-    if path.is_file():
-        raise ValueError(f"HDRI {name!r} is not an OpenEXR (.exr) file: give an .exr environment map or a bundled "
-                         f"name ({', '.join(p.stem for p in hdri.bundled_hdris()) or 'none'})")
-    stem = path.stem if path.suffix.lower() == ".exr" else name
-    for p in hdri.bundled_hdris():
-        if p.stem == stem:
-            return p
-    bundled = ", ".join(p.stem for p in hdri.bundled_hdris()) or "none (the bpy wheel is not installed)"
-    raise ValueError(f"no HDRI {name!r}: give an EXR path or a bundled name ({bundled})")

@@ -24,7 +24,8 @@ from .. import imagediff
 from .. import reference as render_mod
 from ...artifact import write_text_atomic
 from ...errors import CoreError, UsageError
-from .cases import MaterialCase, find_hdri, select_materials
+from ..hdri import find_hdri
+from .cases import MaterialCase, select_materials
 from ...forked import forked_map, worker_count
 from .quadrature import reference_height, render_references
 from .renderers import RENDERER_LABELS
