@@ -234,13 +234,15 @@ def hue_shift_deg(props) -> float:
 
 
 def edit_state(material, loaded, start: np.ndarray | None = None) -> EditState:
-    """The material's edit as the core's :class:`EditState`, read from its properties (checked first).
+    """The material's edit as the core's :class:`EditState`, read from its properties (checked first; a
+    saturation saved beyond its limit is lowered first, :func:`clamp_saturation`).
 
     The start is :func:`start_lab` unless given; the sliders set since then (``targeted``) are the
     targets, at the values their sliders show; the Lab is the stored float32 one, so whatever is
     computed from the state (the look, a preset) is a function of the saved state alone.
     """
     props, space = material.perceptual, loaded.space
+    clamp_saturation(props)  # a file opened before the add-on was enabled missed after_load's
     lab = current_lab(props, space.n_components)
     names = space.attributes
     return EditState.restore(

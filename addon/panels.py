@@ -4,8 +4,8 @@
 One layout (:func:`draw_editor`) in three places. From top to bottom: which control space is active
 (and that its attributes are predicted, not rated by people, when they are), the starting material
 with Reset / Revert, the last edit's report, one slider per attribute of the space's vocabulary under
-its group headings (the paper's 14 in its three groups for the built-in and human-rated spaces; a pin
-beside each slider set since the start, which releases it), the
+its group headings (the paper's 14 in its three groups for the built-in and human-rated spaces; beside
+each slider a pin that says whether it is set, and releases it when it is), the
 Base Color controls, the slice plot, and presets / asset. With no space chosen yet it offers the
 built-in space at once and the human-rated one (from a loaded file, local data or a download).
 Sections are collapsible layout panels (``layout.panel``, Blender 4.2+). ``draw`` reads state only:

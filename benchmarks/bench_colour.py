@@ -2,7 +2,8 @@
 
     python benchmarks/bench_colour.py SPACE.npz [--every N]
 
-For every ``--every``-th library material of the space, each colour control is applied alone, as the
+For every ``--every``-th library material of the space, each colour control is applied alone (in 4, all
+three together), as the
 add-on, the presets and the command line apply it (:func:`core.edit.state.colour_adjusted`), and printed:
 
 1. Luminance (:func:`core.edit.state.mean_reflectance`, every basis cell) after saturation 2, 2.25,

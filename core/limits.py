@@ -1,4 +1,5 @@
-"""Ranges of the colour controls, shared by the command line and the add-on's properties.
+"""Ranges of the colour controls, shared by the command line, the presets, the core's saturation check and
+the add-on's properties.
 
 The add-on's ``hue_shift``, ``saturation`` and ``lightness`` properties (addon/properties.py) carry the
 same bounds as Blender ``min``/``max``; ``python -m core edit`` refuses values outside them, so a value

@@ -225,7 +225,9 @@ def test_cli_info_and_edit(space, space_file, tmp_path, capsys):
     table = merl.read_binary(out)
     assert table.measured.sum() == len(space.basis.cells_)
     assert report["colour"] == {"hue_shift_deg": 10.0, "saturation": 1.0, "lightness": 1.0}
-    assert "after_solve" not in report
+    assert "after_solve" in report  # the hue moved L after the solve, so the attributes too
+    assert main(["edit", str(space_file), "--material", "m04", "--set", "glossy=0.6", "--json"]) == 0
+    assert "after_solve" not in json.loads(capsys.readouterr().out)  # no colour option: the solve's values
     assert main(["edit", str(space_file), "--material", "m04", "--set", "glossy=0.6", "--lightness", "0.6",
                  "--json"]) == 0
     darker = json.loads(capsys.readouterr().out)

@@ -91,7 +91,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="'default', 'human' or a control-space .npz (default: human if the upstream data "
                              "is available, else default)")
     parser.add_argument("--material", default=None, help="library material (default red-fabric / red-fabric2)")
-    parser.add_argument("--attribute", default="metallic", help="attribute to raise (default metallic)")
+    parser.add_argument("--attribute", default="metallic", help="attribute to move (default metallic)")
     parser.add_argument("--target", type=float, default=0.9, help="final slider value (default 0.9)")
     parser.add_argument("--steps", type=int, default=5, help="slider positions, start included (default 5)")
     parser.add_argument("--resolution", type=int, default=128, help="render size in pixels (default 128)")
@@ -104,7 +104,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def check_settings(args: argparse.Namespace) -> None:
     """The settings a user can get wrong on their own, checked before a whole Blender starts (one
     :class:`UsageError` line). Names of materials and attributes need the space: the demo checks those
-    itself, also in one line, before it writes anything."""
+    itself, also in one line, before it writes into ``--out`` (the space may be built and cached first)."""
     in_range(args.target, "--target", 0.0, 1.0)
     in_range(args.steps, "--steps", 2, 100, integer=True)
     in_range(args.resolution, "--resolution", 8, 4096, integer=True)

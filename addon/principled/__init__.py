@@ -12,9 +12,9 @@ the 14 sliders, the parameters the edit began with (the start: base colour, meta
 specular), the sliders set since (the targets), the parameters last solved to, the attribute values
 those are predicted to have, the node being driven and the functionals file
 (:class:`core.edit.analytic.AnalyticFunctionals`). Enabling (or its refresh button) starts the edit
-again at the node's current values; so does a slider moved after the artist changed the node's Base
-Color, Metallic, Roughness or Specular IOR Level by hand (the change is kept, not undone by the
-sliders). The sliders set IOR to 1.5, the value their model of the Principled BSDF assumes.
+again at the node's current values; so does a slider moved, or a pin clicked, after the artist changed the
+node's Base Color, Metallic, Roughness or Specular IOR Level by hand (the change is kept, not undone by
+the sliders). The sliders set IOR to 1.5, the value their model of the Principled BSDF assumes.
 
 :class:`.operators.APPEARANCE_OT_principled_enable` finds the material's Principled BSDF (the one feeding
 the active Material Output, else the first; with none, one is added and wired to an unlinked output;
@@ -29,7 +29,8 @@ path to it, as in the main edit), on the 4 parameter features takes a few millis
 redraw, so no debounce timer is needed (unlike :mod:`..live`, which bakes a BRDF). The solved
 parameters are written to the node's sockets and the sliders not set follow the new predictions. A pin
 beside each set slider releases it (:class:`.operators.APPEARANCE_OT_principled_release`): the parameters
-are solved again from the start for the sliders still set.
+are solved again from the start for the sliders still set (after a change by hand: the edit starts again
+at the node, with no slider set).
 """
 
 from .operators import (APPEARANCE_OT_principled_disable, APPEARANCE_OT_principled_enable,

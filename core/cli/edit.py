@@ -53,7 +53,8 @@ def cmd_edit(args) -> int:
                               meaning=" (a weight; 1 is as strong as a target)")
     if hold and not targets:
         raise CliError("--hold keeps attributes near their values while --set moves others; "
-                       "give --set ATTR=VALUE too (colour options alone change no attribute to hold)")
+                       "give --set ATTR=VALUE too (holds act in the attribute solve, which colour options alone "
+                       "do not run)")
     both = sorted(set(hold) & set(targets))
     if both:
         raise CliError(f"{', '.join(both)}: both set and held; --set moves an attribute, --hold keeps it, "
@@ -98,8 +99,9 @@ def cmd_edit(args) -> int:
         "lab": outcome.lab.tolist(),
         "colour": {"hue_shift_deg": args.hue, "saturation": args.saturation, "lightness": args.lightness},
     }
-    if args.lightness != 1.0:
-        # Lightness moves L after the solve, so the attributes it leaves differ from the solve's.
+    coloured = (args.hue, args.saturation, args.lightness) != (0.0, 1.0, 1.0)
+    if coloured:
+        # The colour controls move L after the solve, so the attributes they leave differ from the solve's.
         report["after_solve"] = state.attributes(coloured=False)
     if args.export:
         table, measured = reconstruct(space, outcome.lab)
@@ -122,8 +124,8 @@ def cmd_edit(args) -> int:
                   "lower weights reach further)")
         else:
             print(f"  target not reached: the closest from this start{where}")
-        if args.lightness != 1.0:
-            print(f"  (by the attribute solve; lightness {args.lightness:g} then moved the values shown)")
+        if coloured:
+            print("  (by the attribute solve; the colour options then moved the values shown)")
     if args.export:
         print(f"  wrote {args.export}")
     return 0
@@ -148,10 +150,13 @@ def add_cli(sub) -> None:
     source.add_argument("--file", help="a MERL .binary or neural .h5 file")
     p.add_argument("--set", action="append", metavar="ATTR=VALUE", help="target on the sliders' [0, 1] scale")
     p.add_argument("--hold", action="append", metavar="ATTR[=WEIGHT]", help="keep an attribute near its value")
-    p.add_argument("--hue", type=float, default=0.0, metavar="DEG", help="rotate the colour's hue")
-    p.add_argument("--saturation", type=float, default=1.0, help="scale the colour's saturation (1 keeps it)")
+    p.add_argument("--hue", type=float, default=0.0, metavar="DEG",
+                   help="rotate the colour's hue (degrees, {:g} to {:g})".format(*limits.HUE_SHIFT_DEG))
+    p.add_argument("--saturation", type=float, default=1.0,
+                   help="scale the colour's saturation (1 keeps it; {:g} to {:g})".format(*limits.SATURATION))
     p.add_argument("--lightness", type=float, default=1.0,
-                   help="scale the luminance: lighter or darker, same chromaticity (1 keeps it, 0.5 halves it)")
+                   help="scale the luminance: lighter or darker, same chromaticity (1 keeps it, 0.5 halves it; "
+                   "{:g} to {:g})".format(*limits.LIGHTNESS))
     p.add_argument("--no-slide", action="store_true", help="stop at the hull boundary (the paper's editor)")
     p.add_argument("--export", type=Path, metavar="OUT.binary", help="write the edited BRDF as a MERL file")
     p.add_argument("--json", action="store_true")

@@ -26,7 +26,8 @@ The scale moves L, so the attributes move. Under lightness Bright moves most on 
 materials (0.5 lowered it by a median 0.09 on the built-in space, 0.21 on the human-rated one) and
 the others nearly as much; under hue and saturation little on most materials and much on saturated
 ones, whose emptied channels the scale cannot refill (at saturation 2 some attribute moved by more
-than 0.2 on 11% of edits; blue-acrylic at hue 180 lost 0.87 of Bright). The README gives the figures.
+than 0.2 on 11% of edits on the built-in space; blue-acrylic at hue 180 lost 0.87 of Bright). The
+README gives the figures.
 Every edit reports the attributes after the change.
 """
 
@@ -239,7 +240,8 @@ def edit(
 def slider_targets(previous: Mapping[str, float] | None, moved: Mapping[str, float]) -> dict[str, float]:
     """The targets of a slider edit solved from its start: the sliders set before, updated by those just moved.
 
-    A slider the user set stays a target (at its current value) until the edit starts again, so the
+    A slider the user set stays a target (at its current value) until it is released
+    (:meth:`EditState.release`) or the edit starts again, so the
     state for given slider values does not depend on the order they were set in or on the sliders
     moved meanwhile; sliders never set follow the solve.
     """
@@ -346,7 +348,8 @@ class EditState:
     The state, on the sliders' [0, 1] scale:
 
     - ``targets``: the sliders set since the start, each at the value it shows. A slider set stays a
-      target until the edit starts again, so the state for given slider values does not depend on
+      target until it is released (:meth:`release`) or the edit starts again, so the state for given
+      slider values does not depend on
       the order they were set in (:func:`slider_targets`), and every solve runs from ``start``, never
       from the last state (chaining solves drifted 0.515 in coordinates over 100 cycles of one
       slider on the built-in space).
