@@ -144,8 +144,9 @@ def plan_edits(space: ControlSpace, material: str, attribute: str, target: float
     if attribute not in space.attributes:
         raise UsageError(f"--attribute {attribute!r}: not an attribute of this space; it has "
                          f"{', '.join(space.attributes)}")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 2:
-        raise UsageError(f"--steps {steps!r}: need at least 2 (the start and the target)")
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 2 <= steps <= 100:
+        raise UsageError(f"--steps {steps!r}: must be an integer between 2 and 100 (the start and the target "
+                         "included)")
     if not (isinstance(target, (int, float)) and 0.0 <= target <= 1.0):
         raise UsageError(f"--target {target!r}: must be a number between 0 and 1 (the sliders' scale)")
     try:

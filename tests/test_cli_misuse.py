@@ -424,3 +424,13 @@ def _symlink(link: Path, target: Path) -> bool:
     except OSError:
         return False
     return True
+
+
+def test_progress_into_a_log_is_a_line_per_tenth(capsys):
+    from core.cli.common import stderr_progress
+
+    for done in range(1, 259):  # build-basis's 258 chunks, stderr captured: not a terminal
+        stderr_progress(done, 258, "evaluating")
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 10 and "\r" not in "".join(lines)
+    assert lines[0] == "  [ 26/258] evaluating" and lines[-1] == "  [258/258] evaluating"
