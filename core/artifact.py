@@ -348,6 +348,11 @@ _KIND_WORDS = {"pc-space": "a PC basis", "control-space": "a control space",
 def kind_words(kind: str) -> str:
     """What a file of ``kind`` holds, in words for messages ("a PC basis" for ``pc-space``)."""
     return _KIND_WORDS.get(kind, f"kind {kind!r}")
+
+
+def rebuild_hint(kind: str) -> str:
+    """The end of a message about a damaged or foreign file of ``kind``: how to get a good one."""
+    return _HINT.format(kind=kind_words(kind))
 _NOT_OURS = "not a .npz archive written by this project"
 
 
@@ -507,7 +512,7 @@ def load_npz_versions(path: str | os.PathLike, kind: str, versions: tuple[int, .
     ``(version, meta, arrays)``: the format version found (a reader migrating older files needs it).
     """
     path = Path(path)
-    hint = _HINT.format(kind=kind_words(kind))
+    hint = rebuild_hint(kind)
 
     def fail(message):
         return ArtifactError(f"{path}: {message}; {hint}")

@@ -212,6 +212,8 @@ CASES = [
     ("info-space-folder", ["info", "adir"], "is a folder", None),
     ("info-space-missing", ["info", "missing.npz"], "no such file", None),
     ("info-space-text", ["info", "text.npz"], "text.npz", None),
+    ("edit-space-text-asks-for-either", ["edit", "text.npz", "--material", "m01"],
+     "another file holding a PC basis or a control space", None),
     ("info-on-a-basis", ["info", B], "is a PC basis", None),
     ("project-file-fifo", ["project", S, "fifo.binary"], "not a regular file", None),
     ("project-h5-fifo", ["project", S, "fifo.h5"], "not a regular file", None),
@@ -393,7 +395,7 @@ def test_core_error_spanning_lines_is_printed_as_one(monkeypatch, capsys):
 
 def test_case_count():
     """The table's size, so the closing note's count of cases stays true (update both together)."""
-    assert len(CASES) == len({c[0] for c in CASES}) == 101  # ids unique
+    assert len(CASES) == len({c[0] for c in CASES}) == 102  # ids unique
     assert REAL_PROCESS <= {c[0] for c in CASES}
 
 

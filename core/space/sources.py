@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifact import ArtifactError, peek_kind, require_regular_file
+from ..artifact import ArtifactError, kind_words, peek_kind, rebuild_hint, require_regular_file
 from ..errors import CoreError, UsageError
 
 
@@ -22,12 +22,24 @@ def load_space(path):
     """
     from .control import KIND as SPACE_KIND
     from .control import ControlSpace
+    from .pca import KIND as PC_KIND
     from .pca import PCSpace
 
     # Before any open: a FIFO would block the read forever, and a folder is not "no such file".
     require_regular_file(path, "a basis (build-basis) or a control space (build-space, build-default), a .npz file",
                          ArtifactError)
-    return ControlSpace.load(path) if peek_kind(path) == SPACE_KIND else PCSpace.load(path)
+    kind = peek_kind(path)
+    if kind == SPACE_KIND:
+        return ControlSpace.load(path)
+    try:
+        return PCSpace.load(path)
+    except ArtifactError as exc:
+        if kind is not None:  # a readable header of another kind: the basis loader's message is right
+            raise
+        # Damaged or foreign: either kind would do here, so the message's hint asks for either.
+        basis, either = kind_words(PC_KIND), f"{kind_words(PC_KIND)} or {kind_words(SPACE_KIND)}"
+        hint = rebuild_hint(PC_KIND)
+        raise ArtifactError(str(exc).replace(hint, hint.replace(basis, either))) from None
 
 
 def project_file(basis, path: Path) -> np.ndarray:
