@@ -27,8 +27,7 @@ materials (0.5 lowered it by a median 0.09 on the built-in space, 0.21 on the hu
 the others nearly as much; under hue and saturation little on most materials and much on saturated
 ones, whose emptied channels the scale cannot refill (at saturation 2 some attribute moved by more
 than 0.2 on 11% of edits on the built-in space; blue-acrylic at hue 180 lost 0.87 of Bright). The
-README gives the figures.
-Every edit reports the attributes after the change.
+README gives the figures. Every edit reports the attributes after the change.
 """
 
 from __future__ import annotations
@@ -241,9 +240,9 @@ def slider_targets(previous: Mapping[str, float] | None, moved: Mapping[str, flo
     """The targets of a slider edit solved from its start: the sliders set before, updated by those just moved.
 
     A slider the user set stays a target (at its current value) until it is released
-    (:meth:`EditState.release`) or the edit starts again, so the
-    state for given slider values does not depend on the order they were set in or on the sliders
-    moved meanwhile; sliders never set follow the solve.
+    (:meth:`EditState.release`) or the edit starts again, so the state for given slider values does
+    not depend on the order they were set in or on the sliders moved meanwhile; sliders never set
+    follow the solve.
     """
     out = {name: float(value) for name, value in (previous or {}).items()}
     out.update({name: float(value) for name, value in moved.items()})
@@ -349,8 +348,8 @@ class EditState:
 
     - ``targets``: the sliders set since the start, each at the value it shows. A slider set stays a
       target until it is released (:meth:`release`) or the edit starts again, so the state for given
-      slider values does not depend on
-      the order they were set in (:func:`slider_targets`), and every solve runs from ``start``, never
+      slider values does not depend on the order they were set in (:func:`slider_targets`), and every
+      solve runs from ``start``, never
       from the last state (chaining solves drifted 0.515 in coordinates over 100 cycles of one
       slider on the built-in space).
     - ``sliders``: what every slider shows: the attributes of ``lab``, clipped to [0, 1].
