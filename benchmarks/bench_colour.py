@@ -39,7 +39,7 @@ def luminance_of(space: ControlSpace, lab: np.ndarray) -> float:
     return float(state.luminance(state.mean_reflectance(space.basis, space.basis.from_lab(lab), stride=1)))
 
 
-def largest_moves(space: ControlSpace, labs: np.ndarray, **controls) -> np.ndarray:
+def attribute_moves(space: ControlSpace, labs: np.ndarray, **controls) -> np.ndarray:
     """Per material, the attribute moves (n, n_attr) of one colour edit ``controls``."""
     out = np.stack([state.colour_adjusted(space.basis, lab, **controls) for lab in labs])
     return space.attribute_values(coordinates(out)) - space.attribute_values(coordinates(labs))
@@ -66,15 +66,15 @@ def main(argv=None) -> int:
 
     print("\n2. largest attribute move per edit, under saturation s (hues 0, 90, 180 degrees):")
     for saturation in (0.0, 0.5, 1.5, 2.0):
-        moves = np.concatenate([np.abs(largest_moves(space, labs, hue_shift_deg=hue, saturation=saturation)).max(axis=1)
-                                for hue in (0.0, 90.0, 180.0)])
+        moves = np.concatenate([np.abs(attribute_moves(space, labs, hue_shift_deg=hue, saturation=saturation))
+                                .max(axis=1) for hue in (0.0, 90.0, 180.0)])
         print(f"  s = {saturation}: median {np.median(moves):.3f}, over 0.05 on {100 * np.mean(moves > 0.05):.0f}%, "
               f"over 0.2 on {100 * np.mean(moves > 0.2):.0f}%, max {moves.max():.3f} ({len(moves)} edits)")
 
     print("\n3. attributes under lightness f:")
     k = space.attributes.index("bright") if "bright" in space.attributes else None
     for lightness in (0.5, 2.0):
-        moves = largest_moves(space, labs, lightness=lightness)
+        moves = attribute_moves(space, labs, lightness=lightness)
         if k is None:
             print(f"  f = {lightness}: largest move median {np.median(np.abs(moves).max(axis=1)):.3f}")
             continue

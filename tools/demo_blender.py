@@ -34,7 +34,8 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
 
-from core.errors import CoreError, UsageError  # noqa: E402  (no bpy yet)
+from core.artifact import one_line  # noqa: E402  (no bpy yet)
+from core.errors import CoreError, UsageError  # noqa: E402
 from core.outputs import in_range, writable_output  # noqa: E402
 from core.render.hdri import find_hdri  # noqa: E402
 
@@ -119,18 +120,12 @@ def check_settings(args: argparse.Namespace) -> None:
                                                                  else ""))
 
 
-def _error_line(exc: BaseException) -> str:
-    """One line for an error a user caused (a ``KeyError``'s message without its quotes)."""
-    message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-    return " ".join(message.split()) or type(exc).__name__
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         check_settings(args)
     except CoreError as exc:
-        print(f"error: {_error_line(exc)}", file=sys.stderr)
+        print(f"error: {one_line(exc)}", file=sys.stderr)
         return 1
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="pm-demo-") as tmp:
@@ -154,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                               attribute=args.attribute, target=args.target, steps=args.steps,
                               resolution=args.resolution, samples=args.samples, hdri=args.hdri)
         except (installed_errors, OSError) as exc:
-            print(f"error: {_error_line(exc)}", file=sys.stderr)
+            print(f"error: {one_line(exc)}", file=sys.stderr)
             return 1
     print(f"demo: {report['title']}, in {len(report['steps'])} steps, {time.perf_counter() - started:.0f} s; "
           f"{report['space']['label']}")
