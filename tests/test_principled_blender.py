@@ -165,8 +165,23 @@ def _():
     node.inputs["Roughness"].default_value = 0.85
     bpy.ops.appearance.principled_release(attribute="glossy")
     by_hand = {"targeted": list(p.targeted), "status": p.status, "roughness": node_state(mat)["roughness"]}
+    # A release whose solve fails says so in one line and leaves the slider set.
+    p.glossy, p.metallic = 0.6, 0.3
+    space = principled.space_for(p)
+
+    def broken(*args, **kwargs):
+        raise ValueError("solver broke")
+
+    space.edit = broken
+    reports = []
+    stand_in = types.SimpleNamespace(attribute="glossy", report=lambda kind, m: reports.append([sorted(kind)[0], m]))
+    try:
+        failed = {"returned": sorted(cls.execute(stand_in, bpy.context)), "reports": reports}
+    finally:
+        del space.edit
+    failed["targeted"] = [a for a, flag in zip(ATTRIBUTES, p.targeted) if flag]
     return {"drawn": drawn, "start": start, "alone": alone, "returned": returned, "released": released,
-            "errors": errors, "none_set": none_set, "by_hand": by_hand}
+            "errors": errors, "none_set": none_set, "by_hand": by_hand, "failed": failed}
 
 
 @step("hand_edit")
@@ -399,6 +414,8 @@ def test_a_pinned_slider_releases_and_the_others_are_solved_alone(run):
     by_hand = s["by_hand"]
     assert not any(by_hand["targeted"]) and by_hand["status"].startswith("The node was changed by hand")
     assert by_hand["roughness"] == pytest.approx(0.85, abs=1e-6)
+    assert s["failed"] == {"returned": ["CANCELLED"], "reports": [["ERROR", "solver broke"]],
+                           "targeted": ["metallic", "glossy"]}
 
 
 def test_a_change_to_the_node_by_hand_starts_the_edit_again_there(run):

@@ -12,7 +12,7 @@ from bpy.props import StringProperty
 from bpy.types import Operator
 
 from ...core.perception.ratings import ATTRIBUTES
-from .. import session
+from .. import guard, session
 from ..prologue import material_operator
 from ..properties import active_material
 from .node import ensure_principled, find_principled
@@ -106,7 +106,12 @@ class APPEARANCE_OT_principled_release(Operator):
         if not props.targeted[ATTRIBUTES.index(self.attribute)]:
             self.report({'WARNING'}, f"The {self.attribute} slider is not set: nothing to release")
             return {'CANCELLED'}
-        if not release(material, self.attribute):  # the functionals file or the node is gone
+        try:
+            released = release(material, self.attribute)
+        except ValueError as exc:  # the solve failed: one line, as a slider's failure is
+            self.report({'ERROR'}, guard.message(exc, "releasing the slider"))
+            return {'CANCELLED'}
+        if not released:  # the functionals file or the node is gone
             self.report({'ERROR'}, props.status)
             return {'CANCELLED'}
         return {'FINISHED'}

@@ -133,9 +133,9 @@ def release(material, name: str) -> bool:
     if prepared is None:
         return False
     space, node, restarted = prepared
-    _set_targeted(props, name, False)  # a change by hand began a new edit: no slider is set then
-    targets = targets_of(props)
+    targets = {a: v for a, v in targets_of(props).items() if a != name}  # none after a change by hand
     params = space.edit(start_of(props), targets) if targets else start_of(props)
+    _set_targeted(props, name, False)  # only once solved: a failed solve leaves the slider set
     values = _store(props, space, params, keep=targets)
     write_node(node, space, params)
     label = ATTRIBUTE_LABELS[name]
