@@ -12,6 +12,8 @@ Sections are collapsible layout panels (``layout.panel``, Blender 4.2+). ``draw`
 nothing here loads or computes (the presets menu reads each preset's few header fields, cached).
 """
 
+import textwrap
+
 import bpy
 from bpy.types import Menu, Panel
 
@@ -78,11 +80,18 @@ def _draw_source(layout, props) -> None:
         row.operator("appearance.apply", icon='CHECKMARK')
 
 
+#: Characters per line of the status in the sidebar: a longer line would be cut off at its default width.
+STATUS_WIDTH = 40
+
+
 def _draw_status(layout, material, props) -> None:
     if material.name_full in live.pending():
         layout.label(text="Updating...", icon='SORTTIME')
     elif props.status:
-        layout.label(text=props.status, icon='CHECKMARK' if props.reached else 'ERROR')
+        # Wrapped, not cut: a missed target's report names every slider it missed, with their values.
+        col = layout.column(align=True)
+        for i, line in enumerate(textwrap.wrap(props.status, STATUS_WIDTH, break_on_hyphens=False)):
+            col.label(text=line, icon=('CHECKMARK' if props.reached else 'ERROR') if i == 0 else 'BLANK1')
     if props.at_boundary:
         layout.label(text="At the boundary of real materials", icon='INFO')
 

@@ -217,6 +217,22 @@ def _():
             "both_lab": both.lab.ravel().tolist()}
 
 
+@step("long_status")
+def _():
+    p = material().perceptual
+    before = p.status
+    long = ("not reached, closest from this start: glossy 0.41 (target 0.90), matte 0.52 (target 0.10), "
+            "rough 0.33 (target 0.95)")
+    with live.writing():
+        p.status = long
+    try:
+        drawn = bh.draw_panel(bpy.types.APPEARANCE_PT_main, bpy.context)
+    finally:
+        with live.writing():
+            p.status = before
+    return {"status": long, "drawn": drawn, "reached": p.reached}
+
+
 @step("colour")
 def _():
     before = state()
@@ -592,6 +608,21 @@ def test_a_pinned_slider_releases_and_the_others_are_solved_alone(ui):
     # are what the sliders show, so a target the release made the solve miss stays missed (undo restores it).
     assert r["set_again"] == ["matte", "glossy"]
     np.testing.assert_allclose(np.asarray(r["restored"]["lab"])[:len(r["both_lab"])], r["both_lab"], atol=1e-3)
+
+
+def test_a_long_status_is_wrapped_into_sidebar_lines_not_cut(ui):
+    r = steps(ui, "long_status")
+    words = r["status"].split()
+    lines = [(kwargs.get("text"), kwargs.get("icon")) for args, kwargs in calls_of(r["drawn"], "label")]
+    first = next(i for i, (text, _) in enumerate(lines) if text and text.split()[0] == words[0])
+    shown = []
+    for text, icon in lines[first:]:
+        shown += text.split()
+        assert len(text) <= 40 and icon == ("BLANK1" if len(shown) > len(text.split()) else
+                                            ("CHECKMARK" if r["reached"] else "ERROR"))
+        if len(shown) >= len(words):
+            break
+    assert shown == words  # every word, in order, over several lines
 
 
 def test_colour_controls_change_the_look_but_not_the_attributes(ui):
