@@ -258,6 +258,28 @@ def test_cli_edit_marks_holds_and_says_when_they_stopped_the_target(space, space
     assert json.loads(capsys.readouterr().out)["hold"] == {"matte": 1000.0}
 
 
+def test_cli_edit_names_a_material_that_has_a_missed_target(space, space_file, capsys):
+    from core.edit.state import EditState
+
+    glossy = space.attribute_values(coordinates(space.basis.to_lab(space.library_coefficients)))[
+        :, space.attributes.index("glossy")]
+    for name in space.library_names:  # a start whose glossy slider stalls short of a value others have
+        state = EditState.from_library(space, name)
+        target = round(float(np.clip(glossy.min() if state.start_attributes()["glossy"] > 0.5 else glossy.max(),
+                                     0.0, 1.0)), 3)
+        state.set_attribute("glossy", target)
+        if not state.reached and state.reaching_material() is not None:
+            break
+    else:
+        pytest.skip("no start misses a target another library material has")
+    argv = ["edit", str(space_file), "--material", name, "--set", f"glossy={target}"]
+    assert main([*argv, "--json"]) == 0
+    other = json.loads(capsys.readouterr().out)["reaching_material"]
+    assert other is not None and other == state.reaching_material()
+    assert main(argv) == 0
+    assert f"; {other} has the values asked for (--material {other})" in capsys.readouterr().out
+
+
 def test_cli_edit_errors(space_file, capsys):
     assert main(["edit", str(space_file), "--material", "nope", "--set", "glossy=0.5"]) == 1
     assert "no material 'nope'" in capsys.readouterr().err

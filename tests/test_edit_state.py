@@ -131,6 +131,30 @@ def test_status_says_how_the_solve_ended(space):
     assert state.status().startswith("not reached") and "(target 1.00)" in state.status()
 
 
+def test_a_missed_target_names_the_nearest_library_material_that_has_it(space):
+    import numpy as np
+    from core.space.control import coordinates
+
+    library = coordinates(space.basis.to_lab(space.library_coefficients))
+    values = space.attribute_values(library)
+    k = space.attributes.index("glossy")
+    for name in space.library_names:  # a start whose glossy slider stalls short of a value others have
+        state = EditState.from_library(space, name)
+        target = float(values[:, k].min()) if state.start_attributes()["glossy"] > 0.5 else float(values[:, k].max())
+        state.set_attribute("glossy", min(max(target, 0.0), 1.0))
+        if not state.reached:
+            break
+    else:
+        pytest.skip("every glossy target was reached")
+    other = state.reaching_material()
+    wanted = state.requested_["glossy"]
+    near = [i for i in range(len(library)) if abs(values[i, k] - wanted) <= 0.05]
+    start = coordinates(state.start)
+    assert other == space.library_names[min(near, key=lambda i: np.linalg.norm(library[i] - start))]
+    assert state.status().endswith(f"; start from {other} to reach it")
+    assert EditState.from_library(space, name).reaching_material() is None  # nothing asked yet
+
+
 @pytest.mark.parametrize("call, message", [
     (lambda s: s.set_attribute("shiny", 0.5), "unknown attribute 'shiny'"),
     (lambda s: s.set_attribute("metallic", 1.5), r"must be a finite number in \[0, 1\]"),

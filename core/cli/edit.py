@@ -92,6 +92,7 @@ def cmd_edit(args) -> int:
         "targets": targets,
         "hold": hold,
         "reached": outcome.reached,
+        "reaching_material": None if outcome.reached else state.reaching_material(),
         "at_boundary": outcome.at_boundary,
         "before": outcome.before,
         "after": outcome.after,
@@ -123,7 +124,9 @@ def cmd_edit(args) -> int:
             print(f"  target not reached: holding {', '.join(hold)} stopped it (without the holds it is reached; "
                   "lower weights reach further)")
         else:
-            print(f"  target not reached: the closest from this start{where}")
+            other = state.reaching_material()
+            print(f"  target not reached: the closest from this start{where}"
+                  + (f"; {other} has the values asked for (--material {other})" if other else ""))
         if coloured:
             print("  (by the attribute solve; the colour options then moved the values shown)")
     if args.export:

@@ -277,6 +277,9 @@ def reconstruct(space: ControlSpace, lab: np.ndarray) -> tuple[np.ndarray, np.nd
 
 KIND = "perceptual-edit-state"
 FORMAT_VERSION = 1
+#: How near a library material's attributes must be to missed targets for the status to suggest starting from
+#: it (sliders' [0, 1] scale): within a twentieth, where the eye barely tells the values apart.
+REACH_HINT = 0.05
 #: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
 LAB_LIMIT = 1e4
 
@@ -498,7 +501,25 @@ class EditState:
         missed = [f"{n} {after[n]:.2f} (target {v:.2f})" for n, v in self.requested_.items()
                   if abs(after[n] - v) > 1e-3]
         where = "stopped at the boundary of real materials" if self.at_boundary else "closest from this start"
-        return f"not reached, {where}: " + ", ".join(missed)
+        other = self.reaching_material()
+        hint = f"; start from {other} to reach {'it' if len(missed) == 1 else 'them'}" if other else ""
+        return f"not reached, {where}: " + ", ".join(missed) + hint
+
+    def reaching_material(self, within: float = REACH_HINT) -> str | None:
+        """The library material nearest the start (Euclidean, in control-space coordinates) whose attributes
+        lie within ``within`` of every target of the last solve, or None (also before any solve): where to
+        start from when this start cannot reach them. Another family of materials, usually: the solve
+        does not jump to it by itself (:func:`edit`)."""
+        if not self.requested_:
+            return None
+        names = list(self.requested_)
+        library = coordinates(self.space.basis.to_lab(self.space.library_coefficients))
+        values = self.space.attribute_values(library)[:, [self.space.attributes.index(n) for n in names]]
+        close = np.all(np.abs(values - np.array([self.requested_[n] for n in names])) <= within, axis=1)
+        if not close.any():
+            return None
+        distance = np.linalg.norm(library - coordinates(self.start), axis=1)
+        return self.space.library_names[int(np.flatnonzero(close)[np.argmin(distance[close])])]
 
     def bake(self, baker, **kwargs):
         """The edited material baked by ``baker`` (a :class:`core.bake.lobes.CoefficientBaker` of the space's
