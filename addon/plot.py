@@ -150,11 +150,9 @@ def slice_pixels(space, x: np.ndarray, attribute: str, axes: tuple[int, int] = (
     grid = np.repeat(x[None, :], size * size, axis=0)
     grid[:, ax] = np.tile(u, size)  # row-major: row index is v (bottom first), column index u
     grid[:, ay] = np.repeat(v, size)
-    model = space.functionals[attribute]
     i = space.attributes.index(attribute)
-    lo, hi = space.functionals.lo_[i], space.functionals.hi_[i]
     with np.errstate(all="ignore"):  # far from every centre the normalised RBFs are 0 / 0
-        values = ((model.predict(grid) - lo) / (hi - lo)).reshape(size, size)
+        values = space.stacked.subset([i]).evaluate(grid, jacobian=False)[0][:, 0].reshape(size, size)
     rgb = ramp(values)
     rgb[~np.isfinite(values)] = 0.5  # grey: the functional has no value there
     rgb[~_inside_hull(space.hull, x, ax, ay, u, v)] *= 0.35

@@ -5,7 +5,7 @@
 Each problem starts at a library material, sets one attribute to its current value +-0.2 (clipped
 to [0.05, 0.95]) and holds two others. Both solvers minimise the same objective over the same hull;
 the script prints time per edit, the speed ratio, and how often each objective is lower (and the same
-for the sliders' solve by continuation, :func:`core.edit.inverse.solve_continued`); where SLSQP is
+for the sliders' solve by continuation, :func:`core.space.inverse.solve_continued`); where SLSQP is
 lower, it restarts SLSQP from our solution to tell a different local optimum from an unfinished solve.
 SLSQP runs with ftol 1e-12; --ftol-sweep shows what looser tolerances cost it in objective.
 """
@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.space.control import ControlSpace, coordinates  # noqa: E402
-from core.edit.inverse import objective, solve, solve_continued, solve_slsqp  # noqa: E402
+from core.space.inverse import objective, solve, solve_continued, solve_slsqp  # noqa: E402
 
 
 def problems(space: ControlSpace, n: int, seed: int = 0):

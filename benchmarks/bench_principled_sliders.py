@@ -10,7 +10,7 @@ of its training materials (``params``), every ``--every``-th.
    each state solved from the start (:meth:`core.edit.analytic.ParameterSpace.edit`). Per path: the
    largest step over the median one, steps measured in the model's features (each in [0, 1]). Paths
    shorter than 0.05 on the slider scale are skipped. Once by the panel's solve (by continuation,
-   :func:`core.edit.inverse.solve_continued`) and once by one :func:`core.edit.inverse.solve`.
+   :func:`core.space.inverse.solve_continued`) and once by one :func:`core.space.inverse.solve`.
 2. One state per value: from three starts, a slider moved between 0.3 and 0.8 ``--cycles`` times, each move
    solved from the start (now) and, by one solve, from the last result (as the panel did before it kept
    its start): the largest parameter change between the first and the last visit of 0.3.
@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.edit import analytic  # noqa: E402
-from core.edit import inverse  # noqa: E402
+from core.space import inverse  # noqa: E402
 from bench_uniformity import ENDS, MIN_PATH, step_ratio  # noqa: E402
 
 CYCLE_STARTS = ({"base_color": [0.6, 0.1, 0.1], "metallic": 0.0, "roughness": 0.4, "specular": 0.5},
@@ -44,7 +44,7 @@ CYCLE_ATTRIBUTES = ("metallic", "glossy", "rough")
 
 @contextmanager
 def one_solve():
-    """:meth:`ParameterSpace.edit` with one :func:`core.edit.inverse.solve`, as the panel solved before."""
+    """:meth:`ParameterSpace.edit` with one :func:`core.space.inverse.solve`, as the panel solved before."""
     continued = analytic.solve_continued
     analytic.solve_continued = inverse.solve
     try:

@@ -218,6 +218,9 @@ def main(argv=None) -> int:
     ratings = space.provenance.get("ratings", {})
     log(f"functionals trained on {ratings.get('training', ratings.get('stimuli', '?'))}; CV MSE mean "
         f"{space.functionals.cv_mse_.mean():.4f} (in units of: {ratings.get('functional_scale', 'the score')})")
+    scale = space.provenance.get("slider_scale")
+    log(f"slider scale measured from {scale['starts']} library materials" if scale and space.functionals.slider_scale_
+        else "linear sliders (the space has no slider scale)")
     grads = gradients(space)
     log("\n|grad| of the normalised functionals at the library materials (median; fraction under 0.1 x median):")
     log("  " + ", ".join(f"{a} {g['median']:.3f}/{g['plateau_fraction']:.2f}" for a, g in grads.items()))

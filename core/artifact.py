@@ -528,7 +528,8 @@ def load_npz_versions(path: str | os.PathLike, kind: str, versions: tuple[int, .
                 raise ArtifactError(f"{path}: holds {shown}, not {wanted}; pass a file holding {wanted}")
             found_version = header.get("format_version")
             if found_version not in versions or isinstance(found_version, bool):
-                reads = "version " + " or ".join(map(str, versions))
+                shown = [str(v) for v in versions]
+                reads = "version " + (shown[0] if len(shown) == 1 else ", ".join(shown[:-1]) + " or " + shown[-1])
                 raise fail(f"{kind} format version {str(found_version)[:40]}, this code reads {reads}")
             meta = header.get("meta", {})
             if not isinstance(meta, dict):

@@ -118,7 +118,8 @@ def test_most_slider_paths_move_in_even_steps(default_space):
     # Issue 13: every 20th library material, every attribute, from its value to 0.9 and to 0.1 in 8 equal
     # slider steps solved from the start; the share of paths whose largest coordinate step is at most
     # twice the median (benchmarks/bench_uniformity.py, whose --every 20 this is). The functionals of
-    # normalised activations gave 76% here (75% over every 2nd material), the plain ones 88% (87%).
+    # normalised activations gave 76% here (75% over every 2nd material), the plain ones 88% (87%); the slider
+    # scale changed next to nothing on this space (89%, 89.3%).
     paths, even = even_path_share(default_space, every=20)
     assert paths > 100 and even >= 0.8
 
@@ -127,7 +128,7 @@ def test_a_slider_stays_on_the_branch_it_starts_on(default_space):
     # red-acrylic, tint of reflections down to 0.1 in 8 slider steps. Each solve beginning at the start
     # reached the first four, then jumped 1.93 (L / 100) to another family and missed (0.01 for 0.10);
     # by continuation (solve_continued) every step is within 0.1 of the others and the target is met.
-    from core.edit.inverse import solve
+    from core.space.inverse import solve
     from core.edit.state import slider_path
 
     i = default_space.library_index("red-acrylic")

@@ -303,7 +303,7 @@ def test_wrong_kind_version_and_array_contents(tmp_path, artefacts, which):
     kind, meta, arrays = _parts(space, which)
     read = _load(which)
     path = tmp_path / "x.npz"
-    current = 1 if which == "basis" else CONTROL_FORMAT_VERSION  # a control space's file is format 2
+    current = 1 if which == "basis" else CONTROL_FORMAT_VERSION  # a control space's file is format 3
     save_npz(path, kind, current, meta, arrays)
     assert isinstance(check(read, path), (PCSpace, ControlSpace))  # the rebuilt parts are valid as they are
 

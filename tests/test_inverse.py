@@ -6,7 +6,7 @@ import pytest
 from core.perception.functionals import AttributeFunctionals, RBFFunctional
 from core.space.hull import Hull
 from core.perception.functionals import StackedFunctionals
-from core.edit.inverse import _DampedGaussNewton, _step_in_hull, objective, solve, solve_continued, solve_slsqp
+from core.space.inverse import _DampedGaussNewton, _step_in_hull, objective, solve, solve_continued, solve_slsqp
 
 
 @pytest.fixture(scope="module")

@@ -52,9 +52,21 @@ def test_cross_validated_error_meets_the_bar(space, upstream_dir):
 
 def test_most_slider_paths_move_in_even_steps(space):
     # Issue 13 on the human-rated space (see the same test of the built-in space): every 40th material.
-    # The functionals of normalised activations gave 66% here (63% over every 2nd material), now 85%.
+    # The functionals of normalised activations gave 66% here (63% over every 2nd material), the plain
+    # ones 85%, and with the slider scale 94% (95.2% over every 8th).
     paths, even = even_path_share(space, every=40)
-    assert paths > 200 and even >= 0.8
+    assert paths > 200 and even >= 0.9
+
+
+def test_the_slider_scale_is_what_evens_them(space):
+    # The same space with linear sliders (its scale dropped, nothing else changed) has fewer even paths.
+    from core.perception.functionals import AttributeFunctionals
+
+    assert space.functionals.slider_scale_ is not None and space.provenance["slider_scale"]["starts"] == 24
+    arrays = {k: v for k, v in space.functionals.to_arrays().items() if k != "slider_scale"}
+    linear = ControlSpace(space.basis, space.hull, AttributeFunctionals.from_arrays(arrays), space.library_names,
+                          space.library_coefficients, space.provenance, space.vocabulary)
+    assert even_path_share(space, every=40)[1] >= even_path_share(linear, every=40)[1] + 0.05
 
 
 def test_round_trip(space, tmp_path):

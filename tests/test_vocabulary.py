@@ -92,7 +92,7 @@ def test_a_custom_vocabulary_is_saved_and_loaded(custom_space, tmp_path):
     assert loaded.vocabulary["warm"].shown_label == "WAR"
     assert loaded.fingerprint() == custom_space.fingerprint()
     with np.load(path, allow_pickle=False) as f:
-        assert json.loads(bytes(f["__header__"]).decode())["format_version"] == FORMAT_VERSION == 2
+        assert json.loads(bytes(f["__header__"]).decode())["format_version"] == FORMAT_VERSION == 3
 
 
 def test_the_vocabulary_must_name_the_functionals_attributes(custom_space):
@@ -128,7 +128,7 @@ def test_a_format_1_space_of_other_keys_says_how_to_rebuild(custom_space, tmp_pa
     assert "python -m core build-space" in message and "\n" not in message
 
 
-@pytest.mark.parametrize("case", ("missing", "malformed", "other_names", "version_3"))
+@pytest.mark.parametrize("case", ("missing", "malformed", "other_names", "version_4"))
 def test_a_damaged_vocabulary_is_refused(custom_space, tmp_path, case):
     new = tmp_path / "new.npz"
     custom_space.save(new)
@@ -142,10 +142,10 @@ def test_a_damaged_vocabulary_is_refused(custom_space, tmp_path, case):
         elif case == "other_names":
             meta["vocabulary"][0]["name"] = "cold"
         else:
-            header["format_version"] = 3
+            header["format_version"] = FORMAT_VERSION + 1
     _rewrite_header(new, tmp_path / "bad.npz", edit)
     expected = {"missing": "a vocabulary is a JSON list", "malformed": "lower-case identifier",
-                "other_names": "its vocabulary names cold, wet, dusty", "version_3": "reads version 2 or 1"}[case]
+                "other_names": "its vocabulary names cold, wet, dusty", "version_4": "reads version 3, 2 or 1"}[case]
     with pytest.raises(ArtifactError, match=expected) as info:
         ControlSpace.load(tmp_path / "bad.npz")
-    assert "\n" not in str(info.value) and ("build-space" in str(info.value) or case == "version_3")
+    assert "\n" not in str(info.value) and ("build-space" in str(info.value) or case == "version_4")

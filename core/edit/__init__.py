@@ -1,1 +1,2 @@
-"""Editing: the inverse solve, the edit state, presets, gamut guidance, similarity, analytic spaces, starting from a Principled material."""
+"""Editing: the edit state, presets, gamut guidance, similarity, analytic spaces, starting from a Principled
+material."""

@@ -27,7 +27,7 @@ in [0, 1]. Chromaticity stays out, as in the paper's PC space (Sec. 5.1: functio
 reflectance, colour is edited apart): an edit rescales the colour, so its hue and saturation are kept.
 
 :class:`ParameterSpace` (and :class:`PrincipledSpace`) evaluates and inverts these functionals inside the
-box of fitted feature ranges, reusing the sliders' solve (:func:`core.edit.inverse.solve_continued`) with
+box of fitted feature ranges, reusing the sliders' solve (:func:`core.space.inverse.solve_continued`) with
 the box as a :class:`core.space.hull.Hull`, so an ordinary Principled BSDF can be driven by perceptual
 sliders without baking a BRDF.
 
@@ -48,10 +48,10 @@ from ..brdf import colour
 from ..brdf.analytic import microfacet_d, smith_g2
 from ..artifact import ArtifactError, load_npz, save_npz
 from ..space.control import coordinates, functionals_recipe
-from ..perception.functionals import DEFAULT_N_CENTERS, SLIDER_RECIPE, AttributeFunctionals
+from ..perception.functionals import DEFAULT_N_CENTERS, SLIDER_RECIPE, AttributeFunctionals, StackedFunctionals
 from ..brdf.grid import merl_grid
 from ..space.hull import Hull, combine_tables, convex_combination_of_nearest
-from .inverse import StackedFunctionals, solve_continued
+from ..space.inverse import solve_continued
 from ..space.pca import EPS
 
 KIND = "analytic-functionals"
@@ -489,7 +489,7 @@ class ParameterSpace:
     def edit(self, params, targets: dict, hold: dict | None = None):
         """Parameters reaching attribute ``targets`` ({name: value in [0, 1]}) nearest to ``params``.
 
-        The sliders' inverse solve (:func:`core.edit.inverse.solve_continued`) in feature space, the box of
+        The sliders' inverse solve (:func:`core.space.inverse.solve_continued`) in feature space, the box of
         fitted ranges as a :class:`core.space.hull.Hull` (its corners) so the functionals are never
         extrapolated; ``hold`` keeps other attributes ({name: weight}). Colours keep their chromaticity.
         Returns the same type as ``params`` (dict or vector). As with :func:`core.edit.state.edit`, a

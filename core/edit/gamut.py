@@ -10,7 +10,7 @@ control space's: L / 100 of the five PC coefficient triples.
 The equality-constrained problem is solved with SLSQP from a few starts (the material, its projection
 into the set, the set's centre, and the set's corner whose value is nearest the held one). When the
 iso-contour does not meet the set, the fallback starts inside the set and minimises the attribute's
-drift there with :func:`core.edit.inverse.solve`; the result says how far the held attribute moved.
+drift there with :func:`core.space.inverse.solve`; the result says how far the held attribute moved.
 
 Never imports bpy.
 """
@@ -24,7 +24,7 @@ from scipy.optimize import minimize
 
 from ..space.control import ControlSpace
 from ..space.hull import Hull
-from .inverse import solve
+from ..space.inverse import solve
 
 # Distance kept from the target set's facets (coordinate units, L / 100): results stay strictly inside.
 MARGIN = 1e-4
@@ -70,7 +70,7 @@ class Box:
 
 @dataclass(frozen=True)
 class _Polytope:
-    """``A x <= b``: what :func:`core.edit.inverse.solve` needs of a hull."""
+    """``A x <= b``: what :func:`core.space.inverse.solve` needs of a hull."""
 
     A_: np.ndarray
     b_: np.ndarray

@@ -34,7 +34,7 @@ _PAIRWISE_CELLS = 100_000
 
 
 def attribute_distance(space: ControlSpace, lab_a, lab_b) -> dict[str, float]:
-    """Per-attribute distance ``|phi_k(a) - phi_k(b)|`` (normalised [0, 1] scale) of two materials.
+    """Per-attribute distance ``|phi_k(a) - phi_k(b)|`` of two materials on the sliders' [0, 1] scale.
 
     ``lab_a``, ``lab_b``: per-PC CIELab (K, 3) of the materials' coefficient triples (``basis.to_lab``).
     """

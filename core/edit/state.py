@@ -44,7 +44,7 @@ from .. import limits
 from ..limits import HOLD_WEIGHT
 from ..space.control import ControlSpace, coordinates
 from ..brdf.grid import N_PHI_D, N_THETA_D, N_THETA_H
-from .inverse import EditResult, solve_continued
+from ..space.inverse import EditResult, solve_continued
 
 
 @dataclass(frozen=True)
@@ -207,7 +207,7 @@ def edit(
     """Apply attribute ``targets`` ({name: value in [0, 1]}) and colour controls to a material's per-PC Lab (K, 3).
 
     The attribute solve runs first, on the material as it is, by continuation from its own values
-    (:func:`~core.edit.inverse.solve_continued`: it tends to stay on the branch of solutions that
+    (:func:`~core.space.inverse.solve_continued`: it tends to stay on the branch of solutions that
     leads from the material, so a slider seldom jumps to another family); the colour controls then act
     on its result (:func:`colour_adjusted`), and ``after`` reports the attributes of what comes out.
 

@@ -43,6 +43,7 @@ __all__ = [
     "AttributeFunctionals",
     "RBFFunctional",
     "SELECTION_RULES",
+    "SliderScale",
     "PAPER_RECIPE",
     "SLIDER_RECIPE",
     "StackedFunctionals",
@@ -194,6 +195,88 @@ def _solve(H: np.ndarray, Y: np.ndarray, ridge: float, bias: bool) -> tuple[np.n
 
 
 # ---------------------------------------------------------------------------------------------------------------
+# The sliders' scale
+
+
+class SliderScale:
+    """Monotone maps ``g_k`` of [0, 1] onto itself, one per attribute: the sliders' scale over the linear one.
+
+    The linear scale ``u = (phi - lo) / (hi - lo)`` puts equal slider steps where the functional rises
+    by equal amounts. Near a functional's extremes over the hull it flattens, so there the same step
+    moved the material several times as far as in the middle of the range (benchmarks/bench_uniformity.py).
+    ``g`` stretches those stretches of ``u``: its slope at ``u`` is proportional to how far the material
+    moves per unit of ``u`` there (:func:`core.space.scale.calibrate` measures it along the sliders' own
+    solves), so a slider value is the fraction of that distance from the least to the most of the
+    attribute. ``g(0) = 0`` and ``g(1) = 1``: the ends are still the hull's least and most. The paths
+    whose largest step is at most twice the median went from 85.4% to 95.2% on the human-rated space
+    (``--every 8``) and stayed at 89.4% / 89.3% on the built-in one (``--every 2``; README, *Even slider steps*).
+
+    ``slopes`` (m, K + 1): ``g_k'`` at the K + 1 even knots of [0, 1], positive, up to a factor per
+    attribute (they are rescaled so that ``g(1) = 1``); ``g'`` is linear between knots, so ``g`` is
+    piecewise quadratic with a continuous slope, which the inverse solve's Jacobian needs. Outside [0, 1]
+    ``g`` goes on with its end slopes.
+    """
+
+    def __init__(self, slopes):
+        slopes = np.asarray(slopes, dtype=np.float64)
+        if slopes.ndim != 2 or slopes.shape[0] == 0 or slopes.shape[1] < 2:
+            raise ValueError(f"slider scale slopes must have shape (n_attributes, knots >= 2); got {slopes.shape}")
+        if not (np.all(np.isfinite(slopes)) and np.all(slopes > 0.0)):
+            raise ValueError("slider scale slopes must be finite and positive (the scale must rise)")
+        h = 1.0 / (slopes.shape[1] - 1)
+        pieces = 0.5 * h * (slopes[:, 1:] + slopes[:, :-1])  # the rise of g over each interval
+        total = pieces.sum(axis=1, keepdims=True)
+        self.slopes = slopes  # as given: what is stored, so that a reloaded scale is the same bytes
+        self._slopes = slopes / total
+        self._h = h
+        self._curvature = np.diff(self._slopes, axis=1) / (2.0 * h)  # g = G_j + s_j t + c_j t^2 in interval j
+        self._cumulative = np.concatenate([np.zeros((len(slopes), 1)), np.cumsum(pieces / total, axis=1)], axis=1)
+
+    @classmethod
+    def identity(cls, n_attributes: int) -> SliderScale:
+        """The linear scale itself, ``g(u) = u`` for every attribute."""
+        return cls(np.ones((n_attributes, 2)))
+
+    def __len__(self) -> int:
+        return len(self.slopes)
+
+    def __getitem__(self, rows) -> SliderScale:
+        """The maps of the attributes ``rows`` (indices)."""
+        return SliderScale(self.slopes[rows])
+
+    def _locate(self, u: np.ndarray):
+        inside = np.clip(u, 0.0, 1.0)
+        knots = self._slopes.shape[1] - 1
+        j = np.clip(np.nan_to_num(inside * knots).astype(np.int64), 0, knots - 1)
+        rows = np.arange(len(self.slopes))
+        return j, rows, inside - j * self._h, inside
+
+    def slope(self, u) -> np.ndarray:
+        """``g_k'(u)`` for values ``u`` (..., m) on the linear scale, column k for attribute k."""
+        j, rows, t, _ = self._locate(np.asarray(u, dtype=np.float64))
+        return self._slopes[rows, j] + 2.0 * self._curvature[rows, j] * t
+
+    def __call__(self, u) -> np.ndarray:
+        """``g_k(u)`` (..., m): slider values of values ``u`` (..., m) on the linear scale."""
+        u = np.asarray(u, dtype=np.float64)
+        j, rows, t, inside = self._locate(u)
+        end_slope = self._slopes[rows, j] + 2.0 * self._curvature[rows, j] * t
+        g = self._cumulative[rows, j] + t * (self._slopes[rows, j] + self._curvature[rows, j] * t)
+        return g + end_slope * (u - inside)
+
+    def inverse(self, v, iterations: int = 60) -> np.ndarray:
+        """``u`` (..., m) with ``g_k(u) = v`` for slider values ``v`` (..., m), by bisection on the monotone ``g``."""
+        v = np.asarray(v, dtype=np.float64)
+        lo = np.minimum(v / self._slopes[:, 0], 0.0) - 1e-12
+        hi = np.maximum(1.0 + (v - 1.0) / self._slopes[:, -1], 1.0) + 1e-12
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            below = self(mid) < v
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        return 0.5 * (lo + hi)
+
+
+# ---------------------------------------------------------------------------------------------------------------
 # Evaluation: every functional's value and gradient, one implementation for one network or many
 
 
@@ -204,15 +287,17 @@ class StackedFunctionals:
     predict through it, and the inverse solve calls it at one point at a time (the scikit-learn
     estimators validate their input on every call, which would dominate the cost of a 5-D solve).
     ``StackedFunctionals(functionals)`` stacks a fitted :class:`AttributeFunctionals` on the editor's
-    normalised scale ``(phi - lo) / (hi - lo)``; ``normalised=False`` gives the raw scores.
+    normalised scale: ``u = (phi - lo) / (hi - lo)``, then the container's :class:`SliderScale` when it
+    has one (``scaled=False``: ``u`` itself); ``normalised=False`` gives the raw scores.
     Inputs are control-space points (d,) or (n, d), as the functionals were fitted on.
     """
 
-    def __init__(self, functionals: AttributeFunctionals, normalised: bool = True):
+    def __init__(self, functionals: AttributeFunctionals, normalised: bool = True, scaled: bool = True):
         functionals._check_fitted()
         m = len(functionals.attributes_)
         lo, hi = (functionals.lo_, functionals.hi_) if normalised else (np.zeros(m), np.ones(m))
-        self._stack(functionals.models_, functionals.attributes_, lo, hi)
+        self._stack(functionals.models_, functionals.attributes_, lo, hi,
+                    functionals.slider_scale_ if normalised and scaled else None)
 
     @classmethod
     def _of(cls, models: Sequence[RBFFunctional], attributes: Sequence[str], lo: np.ndarray,
@@ -221,7 +306,7 @@ class StackedFunctionals:
         stacked._stack(models, attributes, lo, hi)
         return stacked
 
-    def _stack(self, models, attributes, lo, hi) -> None:
+    def _stack(self, models, attributes, lo, hi, slider: SliderScale | None = None) -> None:
         m, d = len(models), models[0].centers_.shape[1]
         k_max = max(model.centers_.shape[0] for model in models)
         # Attributes with fewer centres than the widest are padded with centres of no weight that
@@ -243,6 +328,7 @@ class StackedFunctionals:
         self._offset = np.array([model.intercept_ for model in models]) - lo
         self._scale = scale
         self._gradient_scale = 2.0 * beta[:, None] * scale[:, None]
+        self._slider = slider  # None: the linear scale u itself
 
     def subset(self, rows) -> StackedFunctionals:
         """The same evaluator restricted to the attributes ``rows`` (indices), sliced once."""
@@ -251,7 +337,7 @@ class StackedFunctionals:
         for name, value in vars(self).items():
             if name.startswith("_"):
                 setattr(sub, name, value[:, rows] if name == "_centers_t" else value[rows]
-                        if isinstance(value, np.ndarray) else value)
+                        if isinstance(value, (np.ndarray, SliderScale)) else value)
         sub._normalized = _uniform(sub._normalized)
         return sub
 
@@ -291,7 +377,7 @@ class StackedFunctionals:
         s = np.matmul(h.transpose(1, 0, 2), self._weights[:, :, None])[:, :, 0].T
         values = (s + self._offset) * self._scale
         if not jacobian:
-            return values, None
+            return (values, None) if self._slider is None else (self._slider(values), None)
         # Plain rows: d g_i / dx = -2 beta (x - c_i) g_i, so d phi / dx = 2 beta (sum_i w_i g_i c_i - s x).
         # Normalised rows (h = softmax(-beta d^2)): d h_i / dx = 2 beta h_i (c_i - cbar) with
         # cbar = sum_j h_j c_j, so d phi / dx = 2 beta sum_i (w_i - s) h_i c_i.
@@ -305,7 +391,11 @@ class StackedFunctionals:
         gradient = np.matmul(coefficients.transpose(1, 0, 2), self._centers).transpose(1, 0, 2)
         if normalized is not True:
             gradient -= (s[:, :, None] if normalized is False else ~normalized * s[:, :, None]) * X[:, None, :]
-        return values, self._gradient_scale * gradient
+        gradient *= self._gradient_scale
+        if self._slider is None:
+            return values, gradient
+        gradient *= self._slider.slope(values)[:, :, None]
+        return self._slider(values), gradient
 
 # ---------------------------------------------------------------------------------------------------------------
 # One attribute
@@ -594,8 +684,9 @@ class AttributeFunctionals:
 
     Learned: ``attributes_`` (names), ``models_`` (RBFFunctional per attribute), ``cv_mse_`` (n_attr,)
     the CV MSE of each chosen setting (optimistic when a grid has more than one point; see
-    :func:`nested_cv_mse`), and the range ``lo_``/``hi_`` (n_attr,) used by :meth:`predict_normalised`
-    (0 and 1 until :meth:`set_range`).
+    :func:`nested_cv_mse`), the range ``lo_``/``hi_`` (n_attr,) used by :meth:`predict_normalised`
+    (0 and 1 until :meth:`set_range`), and ``slider_scale_``, the :class:`SliderScale` on top of that
+    range (None, the linear scale, until :meth:`set_slider_scale`).
     """
 
     def __init__(self, n_centers: int | Sequence[int] = DEFAULT_N_CENTERS, betas: Sequence[float] = DEFAULT_BETAS,
@@ -633,6 +724,7 @@ class AttributeFunctionals:
         self.cv_mse_ = np.array(cv_mse)
         self.lo_ = np.zeros(len(attributes))
         self.hi_ = np.ones(len(attributes))
+        self.slider_scale_ = None
         self.n_features_in_ = X.shape[1]
         return self
 
@@ -664,7 +756,8 @@ class AttributeFunctionals:
         """Store each functional's minimum ``lo`` and maximum ``hi`` over the hull (each (n_attr,)); return self.
 
         They are computed elsewhere (by sampling the hull); here they only define the normalisation
-        ``(phi - lo) / (hi - lo)`` behind the editor's [0, 1] sliders.
+        ``(phi - lo) / (hi - lo)`` behind the editor's [0, 1] sliders. A slider scale, measured on the
+        old range, is dropped.
         """
         self._check_fitted()
         n = len(self.attributes_)
@@ -674,14 +767,25 @@ class AttributeFunctionals:
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
             raise ValueError("lo and hi must be finite with hi > lo for every attribute")
         self.lo_, self.hi_ = lo, hi
+        self.slider_scale_ = None
+        return self
+
+    def set_slider_scale(self, scale: SliderScale | None) -> AttributeFunctionals:
+        """Store the sliders' scale over the range of :meth:`set_range` (one map per attribute; None: linear)."""
+        self._check_fitted()
+        if scale is not None and len(scale) != len(self.attributes_):
+            raise ValueError(f"the slider scale has {len(scale)} maps for {len(self.attributes_)} attributes")
+        self.slider_scale_ = scale
         return self
 
     def predict_normalised(self, X) -> np.ndarray:
-        """Attribute strengths rescaled by the stored range, (n, n_attr): 0 at ``lo``, 1 at ``hi``."""
+        """Slider values (n, n_attr): the strengths rescaled by the stored range (0 at ``lo``, 1 at ``hi``),
+        then mapped by the slider scale when there is one."""
         return self._evaluate(X, normalised=True, jacobian=False)[0]
 
     def gradient_normalised(self, X) -> np.ndarray:
-        """Gradients (n, n_attr, d) of :meth:`predict_normalised`: the raw ones divided by ``hi - lo``."""
+        """Gradients (n, n_attr, d) of :meth:`predict_normalised`: the raw ones divided by ``hi - lo``, times
+        the slider scale's slope."""
         return self._evaluate(X, normalised=True, jacobian=True)[1]
 
     def to_arrays(self) -> dict:
@@ -689,6 +793,7 @@ class AttributeFunctionals:
 
         Per-attribute arrays have a leading axis of n_attr; ``centers`` (n_attr, max_centers, d) and
         ``weights`` (n_attr, max_centers) are padded with NaN past each attribute's ``n_centers``.
+        ``slider_scale`` (n_attr, knots), the scale's knot slopes, is there only when a scale is set.
         """
         self._check_fitted()
         parts = [m.to_arrays() for m in self.models_]
@@ -698,6 +803,7 @@ class AttributeFunctionals:
         for k, p in enumerate(parts):
             centers[k, : p["n_centers"]] = p["centers"]
             weights[k, : p["n_centers"]] = p["weights"]
+        scale = {} if self.slider_scale_ is None else {"slider_scale": np.array(self.slider_scale_.slopes)}
         return {
             "attributes": np.array(self.attributes_, dtype=np.str_),
             "n_centers": np.array([p["n_centers"] for p in parts], dtype=np.int64),
@@ -706,6 +812,7 @@ class AttributeFunctionals:
             "random_state": int(self.random_state), "cv": int(self.cv),
             "centers": centers, "weights": weights, "intercept": np.array([p["intercept"] for p in parts]),
             "cv_mse": np.array(self.cv_mse_), "lo": np.array(self.lo_), "hi": np.array(self.hi_),
+            **scale,
         }
 
     @classmethod
@@ -736,4 +843,6 @@ class AttributeFunctionals:
         obj.cv_mse_ = np.asarray(arrays["cv_mse"], dtype=np.float64)
         obj.n_features_in_ = obj.models_[0].n_features_in_
         obj.set_range(arrays["lo"], arrays["hi"])
+        if "slider_scale" in arrays:
+            obj.set_slider_scale(SliderScale(arrays["slider_scale"]))
         return obj

@@ -42,7 +42,7 @@ from ..figures import figure, save_png
 from ..artifact import write_text_atomic
 from ..space.control import ControlSpace, coordinates
 from ..perception.functionals import DEFAULT_BETAS, DEFAULT_RIDGES, cv_mse_grid
-from ..edit.inverse import solve
+from ..space.inverse import solve
 from ..upstream.published import FIG8_PEARSON, TABLE1_MSE, fig8_agreement
 from ..perception.ratings import ATTRIBUTE_LABELS
 
@@ -241,9 +241,9 @@ def fig_slices(path: Path, space: ControlSpace, n: int = 64) -> str:
         ax.set_xlabel("alpha_1 (L / 100)")
         ax.set_ylabel(f"alpha_{i + 1} (L / 100)")
         ax.set_title(f"{ATTRIBUTE_LABELS.get(attribute, attribute)}")
-    fig.colorbar(image, ax=list(axes), shrink=0.8, label="normalised attribute")
+    fig.colorbar(image, ax=list(axes), shrink=0.8, label="attribute (sliders' scale)")
     save_png(fig, path, dpi=110)
-    return ("Fig. 6: slices of the functionals (normalised to [0, 1] over the hull) through the median of the hull's "
+    return ("Fig. 6: slices of the functionals (on the sliders' [0, 1] scale) through the median of the hull's "
             "points; grey: outside the hull (the functionals extrapolate there); dots: the hull's points projected.")
 
 
@@ -360,7 +360,7 @@ def fig_paths(path: Path, space: ControlSpace, steps: int = 6, n: int = 50) -> s
         ax.set_ylabel("alpha_2 (L / 100)")
         notes.append(f"{material}: {attribute} {v0:.2f} -> {reached[-1]:.2f}")
     save_png(fig, path, dpi=110)
-    return ("Fig. 11: edit paths, one attribute raised in equal steps of its normalised value by the inverse solve "
+    return ("Fig. 11: edit paths, one attribute raised in equal slider steps by the inverse solve "
             "(red square: start). Background: the attribute in the alpha_1 - alpha_2 slice through the start point "
             "(later points also move in alpha_3..alpha_5, so it is indicative). " + "; ".join(notes) + ".")
 
@@ -420,7 +420,7 @@ def build_report(out_dir, space: ControlSpace, data: RatingData | None = None, l
         library = "the library materials the basis was learned from" if measured else "the library"
         caption = fig_clusters(out / "fig7_mean.png", None, [space.library_names[i] for i in rows],
                                space.attribute_values(x), None, attributes,
-                               f"the functionals' normalised values over {library} of the space "
+                               f"the functionals' values (sliders' scale) over {library} of the space "
                                f"{space.label}", score_label="functionals' value")
         figures.append(("fig7_mean.png", caption))
         missing.append("Fig. 7 agreement plots need the participants' individual ratings; the mean-score plots "

@@ -5,7 +5,8 @@ the raw surveys, positions of the rated stimuli in our basis (MERL ones by proje
 through an affine map fitted on the MERL materials both bases share), one RBF functional per attribute,
 the database extension of Sec. 3.2 (new materials as convex combinations of the three nearest measured
 ones, sampled in the hull of the MERL materials) as a library to start from, the hull of that whole
-library, and normalisation over the hull.
+library, normalisation over the hull, and the sliders' scale measured along their own solves
+(:mod:`.scale`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from .control import ControlSpace, coordinates, hull_range, hull_range_points
 from ..perception.functionals import SLIDER_RECIPE, AttributeFunctionals
 from .hull import Hull, combine_tables, convex_combination_of_nearest, gibbs_sample
 from .pca import PCSpace, StreamedFit, basis_cells, cell_chunks
+from .scale import KNOTS, STARTS, calibrate
 from ..upstream.layout import Upstream
 from ..upstream.published import load_published_L, merl_name
 from ..perception.ratings import ATTRIBUTES, mos_from_surveys
@@ -167,9 +169,10 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     # BRDF. Each is a valid BRDF (a convex combination of measured ones), so the space's hull is that
     # of the whole library, and every library material is a start the editor keeps as it is.
     hull = Hull(coordinates(basis.to_lab(library)))
-    report(0.96, "normalising the attributes over the hull")
+    report(0.95, "normalising the attributes over the hull")
     with one_blas_thread():  # small products: BLAS threads only contend (see build_default_space)
         functionals.set_range(*hull_range(functionals, hull, seed))
+    scale = scale_sliders(functionals, hull, coordinates(basis.to_lab(library)), workers, log, report, (0.96, 0.99))
     provenance = {
         "name": "Serrano et al. 2016",
         "scores": "human",
@@ -179,6 +182,7 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
                       "synthesized": "affine map from the published coordinates",
                       "affine_residual_rms_L": residual.round(3).tolist()},
         "functionals": dict(SLIDER_RECIPE),  # how they were fitted (compare-paper's nested CV refits so)
+        "slider_scale": scale,
         "seed": seed,
     }
     log(f"built in {time.perf_counter() - started:.1f} s")
@@ -277,6 +281,7 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
                                            **SLIDER_RECIPE).fit(
             np.vstack([x, mixed_x]), scores, ATTRIBUTES)
         functionals.set_range(*hull_range(functionals, hull, points=points))
+    scale = scale_sliders(functionals, hull, x, workers, log, report, (0.95, 0.99))
     provenance = {
         "name": "Built-in library",
         "scores": "predicted",
@@ -287,12 +292,30 @@ def build_default_space(seed: int = DEFAULT_SEED, log: Log = print, workers: int
                                 "random), each scored by the predictor from its BRDF"},
         "families": sorted({m.family for m in materials}),
         "functionals": dict(SLIDER_RECIPE),
+        "slider_scale": scale,
         "seed": seed,
     }
     # No timings in the provenance: the artefact must be reproducible bit for bit.
     log(f"built in {time.perf_counter() - started:.1f} s")
     report(1.0, "built")
     return ControlSpace(basis, hull, functionals, tuple(names), basis.training_coefficients_, provenance)
+
+
+def scale_sliders(functionals: AttributeFunctionals, hull: Hull, library_x: np.ndarray, workers: int | None, log: Log,
+                  report: Progress, share: tuple[float, float]) -> dict:
+    """Measure and store the sliders' scale of ``functionals`` (:func:`.scale.calibrate`) from walks of the
+    library at coordinates ``library_x`` (n, d); return what the provenance says of it. ``share``: the part
+    of the progress bar the walks fill."""
+    starts = min(STARTS, len(library_x))
+    log(f"measuring the sliders' scale along their solves from {starts} library materials")
+    report(share[0], "measuring the sliders' scale")
+    with one_blas_thread():  # 5 x 5 solves: BLAS threads only contend
+        functionals.set_slider_scale(calibrate(
+            functionals, hull, library_x, workers=workers,
+            progress=lambda done: report(share[0] + (share[1] - share[0]) * done, "measuring the sliders' scale")))
+    return {"measure": "control-space distance moved per unit of the linear scale, median over the walks of "
+                       "each attribute from library materials to 0 and to 1 (core.space.scale)",
+            "knots": KNOTS, "starts": starts}
 
 
 def _predicted_scores(predictor, materials, cells: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -5,14 +5,18 @@ coefficient triples divided by 100 (Serrano et al. 2016, Sec. 4.2), one per comp
 paper's five). The functionals map ``x`` to the attributes of the space's :attr:`~ControlSpace.vocabulary`
 (the paper's 14, or a study's own); the hull is that of the measured (or library) materials in ``x``;
 attribute values shown to a user are normalised to [0, 1] by each functional's minimum and maximum over
-the hull, as the authors' editor did. The ``library`` holds the coefficients of materials a user can start from.
+the hull, as the authors' editor did, then mapped by the space's slider scale when it has one
+(:class:`~core.perception.functionals.SliderScale`: equal slider steps move the material about equally
+far). The ``library`` holds the coefficients of materials a user can start from.
 
 ``provenance["scores"]`` says what the functionals were trained on: ``"human"`` (mean opinion scores of
 a rating study) or ``"predicted"`` (scores computed by a model); every user-facing label derives from it.
 
-File format versions: 2 stores the vocabulary (names, labels, groups, descriptions, short labels) in the
-header. Version 1 had none: such a file still loads when its attributes are keys of the paper's vocabulary,
-which it then gets (:func:`.vocabulary.default_for`; a migration, nothing else differs), and is refused with
+File format versions: 3 may store the slider scale (``functionals.slider_scale``). 2 stores the
+vocabulary (names, labels, groups, descriptions, short labels) in the header and no slider scale, all
+that differs from 3: it still loads, with linear sliders. Version 1 had no vocabulary: such a file
+still loads when its attributes are keys of the paper's vocabulary, which it then gets
+(:func:`.vocabulary.default_for`; a migration, nothing else differs), and is refused with
 a one-line "rebuild it" otherwise.
 """
 
@@ -32,9 +36,9 @@ from ..perception.functionals import StackedFunctionals
 from .pca import PCSpace
 
 KIND = "control-space"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 #: Older format versions :meth:`ControlSpace.load` still reads (see the module docstring).
-MIGRATED_VERSIONS = (1,)
+MIGRATED_VERSIONS = (2, 1)
 SCORE_KINDS = ("human", "predicted")
 _NORMALISATION_SAMPLES = 5000
 
@@ -264,7 +268,8 @@ _SCHEMA = {
     "functionals.lo": ("f", 1), "functionals.hi": ("f", 1),
     "library.coefficients": ("f", 3),
 }
-_OPTIONAL = {"functionals.centers.nan": ("b", 3), "functionals.weights.nan": ("b", 2)}
+_OPTIONAL = {"functionals.centers.nan": ("b", 3), "functionals.weights.nan": ("b", 2),
+             "functionals.slider_scale": ("f", 2)}
 # A hull over a library of a few hundred materials has thousands of facets; checking that the facets
 # contain the points costs points x facets, so far larger counts are refused as damage.
 _MAX_HULL_POINTS = 100_000
@@ -273,7 +278,7 @@ _MAX_HULL_FACETS = 2_000_000
 
 def _vocabulary(path, version: int, meta: dict, names: tuple[str, ...], rebuild: str) -> Vocabulary:
     """The vocabulary of a loaded file: its header's (format 2), or the paper's for a format-1 file of paper keys."""
-    if version == FORMAT_VERSION:
+    if version >= 2:
         try:
             vocabulary = Vocabulary.from_json(meta.get("vocabulary"), "its header field 'vocabulary'")
         except VocabularyError as exc:
