@@ -33,7 +33,7 @@ import numpy as np
 from ..core.artifact import ArtifactError
 from ..core.errors import CoreError
 from ..core.space.control import KIND as SPACE_KIND
-from ..core.space.control import ControlSpace, outdated_functionals
+from ..core.space.control import ControlSpace, outdated_space
 from . import guard
 
 #: The extension's package (``bl_ext.<repo>.<id>``): this module is ``<package>.addon.session``.
@@ -176,7 +176,7 @@ def peek(path) -> dict:
     """Label and score kind of the space in ``path`` from its header alone (no arrays are read).
 
     Returns ``{"label": str, "scores": "human" | "predicted" | "?", "error": str | None, "outdated": bool}``
-    (``outdated``: :func:`~core.space.control.outdated_functionals`); a file that is not a control
+    (``outdated``: :func:`~core.space.control.outdated_space`); a file that is not a control
     space gives its reason in ``error`` instead of raising. Cheap enough to
     list spaces in the preferences: one small zip member.
     """
@@ -201,7 +201,7 @@ def peek(path) -> dict:
     if header.get("kind") != SPACE_KIND:
         return {"label": path.name, "scores": "?", "error": f"holds a {header.get('kind')!r}, not a control space"}
     return {"label": name, "scores": scores if scores in ("human", "predicted") else "?", "error": None,
-            "outdated": outdated_functionals(provenance)}
+            "outdated": outdated_space(provenance)}
 
 
 def add(space: ControlSpace, path) -> LoadedSpace:
@@ -305,7 +305,7 @@ def _describe(kind: str, path: Path, default_label: str, default_scores: str, mi
     if loaded is not None:
         name = loaded.space.provenance.get("name", loaded.space.label.partition(" (")[0])
         return KnownSpace(kind, path, str(name), loaded.space.score_kind, "loaded",
-                          _outdated_note(kind) if outdated_functionals(loaded.space.provenance) else "")
+                          _outdated_note(kind) if outdated_space(loaded.space.provenance) else "")
     if not path.is_file():
         return KnownSpace(kind, path, default_label, default_scores, missing)
     info = _peek_cached(path)
@@ -316,7 +316,7 @@ def _describe(kind: str, path: Path, default_label: str, default_scores: str, mi
 
 
 def _outdated_note(kind: str) -> str:
-    """The note on a space fitted by an earlier version's recipe. The file is kept, not rebuilt behind the
+    """The note on a space built by an earlier version (another recipe, or no slider scale). The file is kept, not rebuilt behind the
     artist's back, so materials edited in it stay editable; the built-in space never needs one (its file
     is named by the code that builds it)."""
     if kind == 'BUILTIN':

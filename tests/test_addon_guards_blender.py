@@ -256,19 +256,23 @@ def _():
     known = [[k.kind, k.label, k.scores, k.state] for k in session.known_spaces()]
     calls = []
     addon.preferences.draw_spaces(bh.RecordingLayout(calls))
-    # The test spaces name no recipe in their provenance, as spaces built before SLIDER_RECIPE did.
+    # The test spaces name no recipe and no slider scale in their provenance, as spaces built before
+    # SLIDER_RECIPE did; naming the recipe alone still leaves the note (no scale), both clear it.
     SLIDER_RECIPE = sys.modules[module_name + ".core.perception.functionals"].SLIDER_RECIPE
     notes = {k.kind: k.note for k in session.known_spaces()}
-    session.cached(human_space_path).space.provenance["functionals"] = dict(SLIDER_RECIPE)
+    provenance = session.cached(human_space_path).space.provenance
+    provenance["functionals"] = dict(SLIDER_RECIPE)
+    notes_recipe_only = {k.kind: k.note for k in session.known_spaces()}
+    provenance["slider_scale"] = {"knots": 20, "starts": 24}
     notes_current = {k.kind: k.note for k in session.known_spaces()}
-    del session.cached(human_space_path).space.provenance["functionals"]
+    del provenance["functionals"], provenance["slider_scale"]
     third = new_material("PM Human Button")
     with bpy.context.temp_override(material=third):
         human = bpy.ops.appearance.use_human_space()  # no built human space: uses the loaded rated file
         session.wait(30)
     p = third.perceptual
     return {"loaded": sorted(loaded), "listed": listed, "known": known, "draw": calls, "notes": notes,
-            "notes_current": notes_current,
+            "notes_current": notes_current, "notes_recipe_only": notes_recipe_only,
             "human": sorted(human), "human_kind": p.space_kind, "human_path": p.space_path,
             "human_label": p.space_label, "human_applied": p.applied}
 
@@ -506,10 +510,11 @@ def test_preferences_list_every_known_space_with_rated_or_predicted(guards):
     assert "CLI rated space: attributes rated by people" in shown
     assert "attributes predicted by a model" in shown
     assert "Preferences > System > Network > Allow Online Access" in shown
-    # A space fitted by the recipe of an earlier version says so, and how to rebuild it; not once current.
+    # A space built by an earlier version (another recipe, or no slider scale) says so, and how to rebuild
+    # it; not once current.
     assert "earlier version" in s["notes"]["FILE"] and "build-space" in s["notes"]["FILE"], s["notes"]
     assert "earlier version" in shown and s["notes"]["BUILTIN"] == ""  # the built-in one is rebuilt by itself
-    assert s["notes_current"]["FILE"] == ""
+    assert "earlier version" in s["notes_recipe_only"]["FILE"] and s["notes_current"]["FILE"] == ""
 
 
 def test_the_human_button_uses_a_loaded_human_rated_file(guards):

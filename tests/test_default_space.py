@@ -154,6 +154,15 @@ def test_the_space_names_the_recipe_of_its_functionals(default_space):
     assert outdated_functionals({"scores": "human"}) and outdated_functionals({"functionals": dict(PAPER_RECIPE)})
 
 
+def test_the_space_has_a_slider_scale_and_spaces_without_one_are_outdated(default_space):
+    from core.perception.functionals import SLIDER_RECIPE
+    from core.space.control import outdated_space
+
+    assert default_space.functionals.slider_scale_ is not None and not outdated_space(default_space.provenance)
+    assert default_space.provenance["slider_scale"]["starts"] == 24
+    assert outdated_space({"scores": "human", "functionals": dict(SLIDER_RECIPE)})  # no scale: built before it
+
+
 def test_functionals_are_trained_on_the_library_and_its_mixtures(default_space):
     # The provenance says what the functionals saw; the mixtures fill the gaps between the library's
     # clusters, so the functionals still pass near the library's own (logit) scores there.

@@ -80,6 +80,13 @@ def outdated_functionals(provenance) -> bool:
     return functionals_recipe(provenance) != dict(SLIDER_RECIPE)
 
 
+def outdated_space(provenance) -> bool:
+    """Whether a control space of this ``provenance`` was built otherwise than this version's builds: its
+    functionals by another recipe (:func:`outdated_functionals`), or without a slider scale, so that its
+    sliders are linear in the functionals (:mod:`.scale`; the provenance names the scale it measured)."""
+    return outdated_functionals(provenance) or not isinstance(provenance, dict) or "slider_scale" not in provenance
+
+
 @dataclass
 class ControlSpace:
     """A complete, versioned control space. Build one with :func:`core.space.build.build_human_space` or load one."""
