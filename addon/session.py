@@ -316,14 +316,14 @@ def _describe(kind: str, path: Path, default_label: str, default_scores: str, mi
 
 
 def _outdated_note(kind: str) -> str:
-    """The note on a space built by an earlier version (another recipe, or no slider scale). The file is kept, not rebuilt behind the
-    artist's back, so materials edited in it stay editable; the built-in space never needs one (its file
-    is named by the code that builds it)."""
+    """The note on a space built by an earlier version (another recipe, or no slider scale). The file is
+    kept, not rebuilt behind the artist's back, so materials edited in it stay editable; the built-in space
+    never needs one (its file is named by the code that builds it)."""
     if kind == 'BUILTIN':
         return ""
     again = ("remove the file, then press Human to build it again" if kind == 'HUMAN' else
              "build it again with `python -m core build-space` (or `build-default`)")
-    return f"Built by an earlier version, whose sliders move less evenly: {again}"
+    return f"Built by an earlier version, whose sliders differ from this version's: {again}"
 
 
 def known_spaces() -> list[KnownSpace]:

@@ -119,7 +119,7 @@ def test_most_slider_paths_move_in_even_steps(default_space):
     # slider steps solved from the start; the share of paths whose largest coordinate step is at most
     # twice the median (benchmarks/bench_uniformity.py, whose --every 20 this is). The functionals of
     # normalised activations gave 76% here (75% over every 2nd material), the plain ones 88% (87%); the slider
-    # scale changed next to nothing on this space (89%, 89.3%).
+    # scale changed next to nothing on this space (89%, 89.2%).
     paths, even = even_path_share(default_space, every=20)
     assert paths > 100 and even >= 0.8
 

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from core.artifact import ArtifactError
 from core.perception.functionals import AttributeFunctionals, SliderScale, StackedFunctionals
 from core.space.control import ControlSpace, coordinates
 from core.space.scale import calibrate, walk_speeds
@@ -103,14 +104,23 @@ def test_a_space_with_a_scale_round_trips_and_a_format_2_file_loads_linear(synth
     assert np.allclose(loaded.attribute_values(x), scaled.attribute_values(x), atol=1e-12)
     # A format-2 file (written before the scale existed) is the same space with linear sliders.
     synthetic_space.save(tmp_path / "linear.npz")
-    with np.load(tmp_path / "linear.npz", allow_pickle=False) as f:
+    old = ControlSpace.load(_as_format_2(tmp_path / "linear.npz", tmp_path / "v2.npz"))
+    assert old.functionals.slider_scale_ is None and old.fingerprint() == synthetic_space.fingerprint()
+    # One that carries a scale all the same was not written by any version: refused, in one line.
+    with pytest.raises(ArtifactError, match="only format 3 has") as info:
+        ControlSpace.load(_as_format_2(tmp_path / "scaled.npz", tmp_path / "v2-scaled.npz"))
+    assert "\n" not in str(info.value) and "build-space" in str(info.value)
+
+
+def _as_format_2(src, dst):
+    """A copy of the control-space archive ``src`` at ``dst``, its header saying format 2."""
+    with np.load(src, allow_pickle=False) as f:
         arrays = {k: f[k] for k in f.files}
     header = json.loads(bytes(arrays["__header__"]).decode())
     header["format_version"] = 2
     arrays["__header__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
-    np.savez(tmp_path / "v2.npz", **arrays)
-    old = ControlSpace.load(tmp_path / "v2.npz")
-    assert old.functionals.slider_scale_ is None and old.fingerprint() == synthetic_space.fingerprint()
+    np.savez(dst, **arrays)
+    return dst
 
 
 def test_walks_measure_positive_speeds_inside_zero_one(synthetic_space):
@@ -118,6 +128,15 @@ def test_walks_measure_positive_speeds_inside_zero_one(synthetic_space):
     linear = StackedFunctionals(synthetic_space.functionals, scaled=False)
     mids, speeds = walk_speeds(linear, synthetic_space.hull, x0, synthetic_space.attributes.index("glossy"))
     assert len(mids) >= 10 and np.all((mids > 0.0) & (mids < 1.0)) and np.all(speeds > 0.0)
+
+
+@pytest.mark.parametrize("starts, knots, words", [
+    (np.empty((0, 5)), 20, "non-empty"), (np.zeros((3, 4)), 20, "non-empty"), (np.zeros((3, 5)), 0, "positive"),
+    (np.zeros((3, 5)), 2.5, "positive"),
+])
+def test_calibration_refuses_bad_arguments(synthetic_space, starts, knots, words):
+    with pytest.raises(ValueError, match=words):
+        calibrate(synthetic_space.functionals, synthetic_space.hull, starts, knots=knots)
 
 
 def test_calibration_is_the_same_in_one_process_or_two_and_reports_progress(synthetic_space):

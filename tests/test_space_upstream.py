@@ -53,7 +53,7 @@ def test_cross_validated_error_meets_the_bar(space, upstream_dir):
 def test_most_slider_paths_move_in_even_steps(space):
     # Issue 13 on the human-rated space (see the same test of the built-in space): every 40th material.
     # The functionals of normalised activations gave 66% here (63% over every 2nd material), the plain
-    # ones 85%, and with the slider scale 94% (95.2% over every 8th).
+    # ones 85%, and with the slider scale 94% (95.0% over every 8th).
     paths, even = even_path_share(space, every=40)
     assert paths > 200 and even >= 0.9
 

@@ -208,8 +208,8 @@ class SliderScale:
     moves per unit of ``u`` there (:func:`core.space.scale.calibrate` measures it along the sliders' own
     solves), so a slider value is the fraction of that distance from the least to the most of the
     attribute. ``g(0) = 0`` and ``g(1) = 1``: the ends are still the hull's least and most. The paths
-    whose largest step is at most twice the median went from 85.4% to 95.2% on the human-rated space
-    (``--every 8``) and stayed at 89.4% / 89.3% on the built-in one (``--every 2``; README, *Even slider steps*).
+    whose largest step is at most twice the median went from 85.4% to 95.0% on the human-rated space
+    (``--every 8``) and stayed at 89.4% / 89.2% on the built-in one (``--every 2``; README, *Even slider steps*).
 
     ``slopes`` (m, K + 1): ``g_k'`` at the K + 1 even knots of [0, 1], positive, up to a factor per
     attribute (they are rescaled so that ``g(1) = 1``); ``g'`` is linear between knots, so ``g`` is
@@ -229,8 +229,15 @@ class SliderScale:
         self.slopes = slopes  # as given: what is stored, so that a reloaded scale is the same bytes
         self._slopes = slopes / total
         self._h = h
-        self._curvature = np.diff(self._slopes, axis=1) / (2.0 * h)  # g = G_j + s_j t + c_j t^2 in interval j
-        self._cumulative = np.concatenate([np.zeros((len(slopes), 1)), np.cumsum(pieces / total, axis=1)], axis=1)
+        m, self._intervals = slopes.shape[0], slopes.shape[1] - 1
+        curvature = np.diff(self._slopes, axis=1) / (2.0 * h)  # g = G_j + s_j t + c_j t^2 in interval j
+        cumulative = np.concatenate([np.zeros((m, 1)), np.cumsum(pieces / total, axis=1)], axis=1)
+        # Raveled, with each attribute's offset: one flat take per quantity is the cheapest lookup for
+        # the single points the inverse solve evaluates (a 2-D fancy index cost several times as much).
+        self._flat_slopes, self._flat_curvature = self._slopes.ravel(), curvature.ravel()
+        self._flat_cumulative = cumulative.ravel()
+        self._knot_rows = np.arange(m) * (self._intervals + 1)
+        self._interval_rows = np.arange(m) * self._intervals
 
     @classmethod
     def identity(cls, n_attributes: int) -> SliderScale:
@@ -244,25 +251,30 @@ class SliderScale:
         """The maps of the attributes ``rows`` (indices)."""
         return SliderScale(self.slopes[rows])
 
-    def _locate(self, u: np.ndarray):
+    def values_and_slopes(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """``g_k(u)`` and ``g_k'(u)`` (each (..., m)) for values ``u`` (..., m) on the linear scale, column k
+        for attribute k: slider values and the factor the linear scale's gradients take on."""
+        u = np.asarray(u, dtype=np.float64)
         inside = np.clip(u, 0.0, 1.0)
-        knots = self._slopes.shape[1] - 1
-        j = np.clip(np.nan_to_num(inside * knots).astype(np.int64), 0, knots - 1)
-        rows = np.arange(len(self.slopes))
-        return j, rows, inside - j * self._h, inside
+        # The interval of each value. A NaN casts to some integer (numpy warns); "clip" keeps its lookups in
+        # range and t stays NaN, so g and g' are NaN there, as the value was.
+        j = np.minimum((inside * self._intervals).astype(np.intp), self._intervals - 1)
+        t = inside - j * self._h
+        knot = j + self._knot_rows
+        s = self._flat_slopes.take(knot, mode="clip")
+        c = self._flat_curvature.take(j + self._interval_rows, mode="clip")
+        slope = s + 2.0 * c * t
+        g = self._flat_cumulative.take(knot, mode="clip") + t * (s + c * t) + slope * (u - inside)
+        # From 1 on, exactly 1 + g'(1) (u - 1): the sum of the intervals' rises may round off 1.
+        return np.where(u >= 1.0, 1.0 + slope * (u - 1.0), g), slope
 
     def slope(self, u) -> np.ndarray:
-        """``g_k'(u)`` for values ``u`` (..., m) on the linear scale, column k for attribute k."""
-        j, rows, t, _ = self._locate(np.asarray(u, dtype=np.float64))
-        return self._slopes[rows, j] + 2.0 * self._curvature[rows, j] * t
+        """``g_k'(u)`` (..., m) for values ``u`` (..., m) on the linear scale."""
+        return self.values_and_slopes(u)[1]
 
     def __call__(self, u) -> np.ndarray:
         """``g_k(u)`` (..., m): slider values of values ``u`` (..., m) on the linear scale."""
-        u = np.asarray(u, dtype=np.float64)
-        j, rows, t, inside = self._locate(u)
-        end_slope = self._slopes[rows, j] + 2.0 * self._curvature[rows, j] * t
-        g = self._cumulative[rows, j] + t * (self._slopes[rows, j] + self._curvature[rows, j] * t)
-        return g + end_slope * (u - inside)
+        return self.values_and_slopes(u)[0]
 
     def inverse(self, v, iterations: int = 60) -> np.ndarray:
         """``u`` (..., m) with ``g_k(u) = v`` for slider values ``v`` (..., m), by bisection on the monotone ``g``."""
@@ -394,8 +406,9 @@ class StackedFunctionals:
         gradient *= self._gradient_scale
         if self._slider is None:
             return values, gradient
-        gradient *= self._slider.slope(values)[:, :, None]
-        return self._slider(values), gradient
+        values, slopes = self._slider.values_and_slopes(values)
+        gradient *= slopes[:, :, None]
+        return values, gradient
 
 # ---------------------------------------------------------------------------------------------------------------
 # One attribute

@@ -218,6 +218,9 @@ class ControlSpace:
                 raise ArtifactError(f"{path}: header field {key!r} is missing or not a JSON {expected.__name__}; {rebuild}")
         if not all(isinstance(name, str) for name in meta["library_names"]):
             raise ArtifactError(f"{path}: header field 'library_names' must hold strings; {rebuild}")
+        if version < 3 and "functionals.slider_scale" in arrays:
+            raise ArtifactError(f"{path}: a format-{version} control space with a slider scale, which only format 3 "
+                                f"has (damaged or edited); {rebuild}")
         basis = PCSpace.from_parts(meta["basis"], _section(arrays, "basis"), source=str(path))
         n_points, n_facets = len(arrays["hull.points"]), len(arrays["hull.A"])
         if n_points > _MAX_HULL_POINTS or n_facets > _MAX_HULL_FACETS:

@@ -1,14 +1,15 @@
 """The sliders' scale, measured: how far the material moves per unit of each attribute, along the sliders' solves.
 
 On the linear scale ``u = (phi - lo) / (hi - lo)`` a slider step near an attribute's least or most over
-the hull moved the material two to five times as far in the control space as the same step mid-range:
+the hull moved the material up to six times as far in the control space as the same step mid-range:
 there the functional flattens towards its extreme, and the hull's boundary cuts the direction the solve
 may move in. :func:`calibrate` walks every attribute of a sample of library materials from the
 material's own value to 0 and to 1 as :func:`core.space.inverse.solve_continued` does (stages of at most
-:data:`core.space.inverse.CONTINUATION_STEP`, each solve beginning where the last ended), measures the distance
-moved per unit of ``u`` in each of :data:`KNOTS` intervals of [0, 1], and returns the
+:data:`core.space.inverse.CONTINUATION_STEP`, each solve beginning where the last ended), measures
+the distance moved per unit of ``u`` in each of :data:`KNOTS` intervals of [0, 1], and returns the
 :class:`~core.perception.functionals.SliderScale` whose slope follows the median of it. Equal slider
-steps then move the material about equally far wherever the slider is.
+steps then move the material about equally far wherever the slider is, in the median over the walks
+(not on every path: a path's own unevenness where it starts is not a function of the slider's value).
 
 Distances are Euclidean in control-space coordinates (L / 100 of the five PC coefficient triples).
 """
@@ -25,8 +26,12 @@ from ..perception.functionals import AttributeFunctionals, SliderScale, StackedF
 from .hull import Hull
 from .inverse import CONTINUATION_STEP, solve
 
-#: Intervals of [0, 1] the scale's slope is measured on (each is one stage of the solve, 0.05 wide).
+#: Intervals of [0, 1] the scale's slope is measured on, as wide as the solve's stages at most (each stage
+#: counts in the interval of its midpoint).
 KNOTS = 20
+#: Stages shorter than this (on the linear scale) are not measured: a walk that starts within it of 0 or 1
+#: moves by about the solve's tolerance (1e-3), and its speed would be that noise over a tiny step.
+MIN_STAGE = 0.2 * CONTINUATION_STEP
 #: Library materials the walks start from, at most (spread evenly over the library).
 STARTS = 24
 #: The slope of the scale stays within this factor of its median: a few walks cannot make it extreme.
@@ -42,7 +47,7 @@ def walk_speeds(functionals: StackedFunctionals, hull: Hull, x0: np.ndarray, row
     whose two ends met their targets, and the speeds there (n,), control-space units per unit of ``u``.
     """
     name = functionals.attributes[row]
-    v0 = float(np.clip(functionals.values_and_jacobian(x0, rows=np.array([row]))[0][0], 0.0, 1.0))
+    v0 = float(functionals.values_and_jacobian(x0, rows=np.array([row]))[0][0])
     mids, speeds = [], []
     for end in (0.0, 1.0):
         stages = int(np.ceil(abs(end - v0) / CONTINUATION_STEP - 1e-9))
@@ -52,8 +57,9 @@ def walk_speeds(functionals: StackedFunctionals, hull: Hull, x0: np.ndarray, row
             result = solve(functionals, hull, x0, {name: target}, init=init)
             if not result.reached:  # the walk stalled: what follows it would measure the stall
                 break
-            mids.append(0.5 * (value + target))
-            speeds.append(np.linalg.norm(result.x - x) / abs(target - value))
+            if abs(target - value) >= MIN_STAGE:  # a shorter one is mostly the solve's tolerance
+                mids.append(0.5 * (value + target))
+                speeds.append(np.linalg.norm(result.x - x) / abs(target - value))
             x, value, init = result.x, target, result.x
     return np.array(mids), np.array(speeds)
 
@@ -74,6 +80,11 @@ def calibrate(functionals: AttributeFunctionals, hull: Hull, starts: np.ndarray,
     The result does not depend on the order the walks end in, so neither on ``workers``.
     """
     starts = np.asarray(starts, dtype=np.float64)
+    if starts.ndim != 2 or len(starts) == 0 or starts.shape[1] != hull.dim:
+        raise ValueError(f"starts must be a non-empty (n, {hull.dim}) array of coordinates; got shape {starts.shape}")
+    if int(knots) != knots or knots < 1 or int(max_starts) != max_starts or max_starts < 1:
+        raise ValueError(f"knots and max_starts must be positive integers; got {knots} and {max_starts}")
+    knots, max_starts = int(knots), int(max_starts)
     chosen = starts[np.unique(np.linspace(0, len(starts) - 1, min(max_starts, len(starts))).round().astype(int))]
     linear = StackedFunctionals(functionals, scaled=False)
     m = len(linear.attributes)
