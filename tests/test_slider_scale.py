@@ -38,10 +38,9 @@ def test_outside_zero_one_the_scale_goes_on_with_its_end_slopes():
     assert np.allclose(SCALE(above), 1.0 + 0.3 * SCALE.slope(np.ones((1, 3))))
 
 
-def test_inverse_and_identity_and_rows():
+def test_even_slopes_are_the_identity_and_rows_select_maps():
     u = RNG.uniform(-0.2, 1.2, (300, 3))
-    assert np.allclose(SCALE.inverse(SCALE(u)), u, atol=1e-12)
-    assert np.array_equal(SliderScale.identity(3)(u), u)
+    assert np.allclose(SliderScale(np.full((3, 2), 4.0))(u), u, atol=1e-15)
     assert np.allclose(SCALE[[2, 0]](u[:, [2, 0]]), SCALE(u)[:, [2, 0]])
 
 

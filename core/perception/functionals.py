@@ -239,11 +239,6 @@ class SliderScale:
         self._knot_rows = np.arange(m) * (self._intervals + 1)
         self._interval_rows = np.arange(m) * self._intervals
 
-    @classmethod
-    def identity(cls, n_attributes: int) -> SliderScale:
-        """The linear scale itself, ``g(u) = u`` for every attribute."""
-        return cls(np.ones((n_attributes, 2)))
-
     def __len__(self) -> int:
         return len(self.slopes)
 
@@ -275,17 +270,6 @@ class SliderScale:
     def __call__(self, u) -> np.ndarray:
         """``g_k(u)`` (..., m): slider values of values ``u`` (..., m) on the linear scale."""
         return self.values_and_slopes(u)[0]
-
-    def inverse(self, v, iterations: int = 60) -> np.ndarray:
-        """``u`` (..., m) with ``g_k(u) = v`` for slider values ``v`` (..., m), by bisection on the monotone ``g``."""
-        v = np.asarray(v, dtype=np.float64)
-        lo = np.minimum(v / self._slopes[:, 0], 0.0) - 1e-12
-        hi = np.maximum(1.0 + (v - 1.0) / self._slopes[:, -1], 1.0) + 1e-12
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            below = self(mid) < v
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        return 0.5 * (lo + hi)
 
 
 # ---------------------------------------------------------------------------------------------------------------

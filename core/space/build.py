@@ -168,11 +168,12 @@ def build_human_space(root: str | Path, log: Log = print, seed: int = 2016,
     # outside it (by up to 0.23): the log mapping and the colour transform are not linear in the
     # BRDF. Each is a valid BRDF (a convex combination of measured ones), so the space's hull is that
     # of the whole library, and every library material is a start the editor keeps as it is.
-    hull = Hull(coordinates(basis.to_lab(library)))
+    library_x = coordinates(basis.to_lab(library))
+    hull = Hull(library_x)
     report(0.95, "normalising the attributes over the hull")
     with one_blas_thread():  # small products: BLAS threads only contend (see build_default_space)
         functionals.set_range(*hull_range(functionals, hull, seed))
-    scale = scale_sliders(functionals, hull, coordinates(basis.to_lab(library)), workers, log, report, (0.96, 0.99))
+    scale = scale_sliders(functionals, hull, library_x, workers, log, report, (0.96, 0.99))
     provenance = {
         "name": "Serrano et al. 2016",
         "scores": "human",

@@ -7,7 +7,7 @@ paper's five). The functionals map ``x`` to the attributes of the space's :attr:
 attribute values shown to a user are normalised to [0, 1] by each functional's minimum and maximum over
 the hull, as the authors' editor did, then mapped by the space's slider scale when it has one
 (:class:`~core.perception.functionals.SliderScale`: equal slider steps move the material about equally
-far). The ``library`` holds the coefficients of materials a user can start from.
+far, on average over the library). The ``library`` holds the coefficients of materials a user can start from.
 
 ``provenance["scores"]`` says what the functionals were trained on: ``"human"`` (mean opinion scores of
 a rating study) or ``"predicted"`` (scores computed by a model); every user-facing label derives from it.
@@ -287,7 +287,7 @@ _MAX_HULL_FACETS = 2_000_000
 
 
 def _vocabulary(path, version: int, meta: dict, names: tuple[str, ...], rebuild: str) -> Vocabulary:
-    """The vocabulary of a loaded file: its header's (format 2), or the paper's for a format-1 file of paper keys."""
+    """The vocabulary of a loaded file: its header's (format 2 on), or the paper's for a format-1 file of paper keys."""
     if version >= 2:
         try:
             vocabulary = Vocabulary.from_json(meta.get("vocabulary"), "its header field 'vocabulary'")
