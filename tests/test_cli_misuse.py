@@ -156,6 +156,15 @@ def _setup_empty_h5(tmp_path: Path) -> None:
         f.create_dataset("unrelated", data=[1.0, 2.0])
 
 
+def _setup_black_binary(tmp_path: Path) -> None:
+    """A MERL file whose every sample is 0: valid as a file, but no material to start from."""
+    import numpy as np
+
+    from core.brdf.merl import write_binary
+
+    write_binary(tmp_path / "black.binary", np.zeros((90, 90, 180, 3)))
+
+
 def _setup_links(tmp_path: Path, artefacts: Path) -> None:
     os.link(artefacts / "space.npz", tmp_path / "hardlink.npz")
     os.symlink(artefacts / "space.npz", tmp_path / "symlink.npz")
@@ -223,6 +232,9 @@ CASES = [
     ("project-h5-junk", ["project", S, "junk.h5"], "junk.h5", None),
     ("project-h5-no-datasets", ["project", S, "empty.h5"], "empty.h5", _setup_empty_h5),
     ("project-wrong-suffix", ["project", S, "notes.txt"], "unsupported file type", None),
+    ("project-binary-black", ["project", S, "black.binary"], "reflects no light (every sample is 0)",
+     _setup_black_binary),
+    ("edit-file-black", ["edit", S, "--file", "black.binary"], "reflects no light", _setup_black_binary),
     ("edit-file-fifo", ["edit", S, "--file", "fifo.binary"], "not a regular file", None),
     ("edit-on-a-basis", ["edit", B, "--material", "m01"], "is a PC basis", None),
     ("edit-unknown-material", ["edit", S, "--material", "nope"], "nope", None),
@@ -395,7 +407,7 @@ def test_core_error_spanning_lines_is_printed_as_one(monkeypatch, capsys):
 
 def test_case_count():
     """The table's size, so the closing note's count of cases stays true (update both together)."""
-    assert len(CASES) == len({c[0] for c in CASES}) == 102  # ids unique
+    assert len(CASES) == len({c[0] for c in CASES}) == 104  # ids unique
     assert REAL_PROCESS <= {c[0] for c in CASES}
 
 

@@ -11,9 +11,11 @@ links) before and after.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 import blender_helpers
+from core.brdf.merl import write_binary
 
 pytestmark = pytest.mark.blender
 
@@ -192,6 +194,12 @@ def _():
         bpy.ops.appearance.start_from_file(filepath=root + "/no-such.binary")
     except RuntimeError as exc:
         missing = str(exc)
+    black = None
+    try:  # a valid MERL file whose every sample is 0 (written by the fixture): no material to start from
+        bpy.ops.appearance.start_from_file(filepath=root + "/black.binary")
+    except RuntimeError as exc:
+        black = str(exc)
+    after_black = state(red)
     other, _ = make("My Glass")
     glass = other.node_tree.nodes.new("ShaderNodeBsdfGlass")
     out = next(n for n in other.node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
@@ -202,7 +210,7 @@ def _():
     except ValueError as exc:
         not_principled = str(exc)
     return {"library": sorted(library), "after_library": after_library, "missing_file": missing,
-            "not_principled": not_principled}
+            "black_file": black, "after_black": after_black, "not_principled": not_principled}
 
 
 bh.emit(result)
@@ -214,6 +222,7 @@ def run(extension_zip, synthetic_space, tmp_path_factory):
     root = tmp_path_factory.mktemp("bpy_start")
     space = root / "synthetic-space.npz"
     synthetic_space.save(space)
+    write_binary(root / "black.binary", np.zeros((90, 90, 180, 3)))
     result = blender_helpers.run_bpy_script(SCRIPT, root, str(extension_zip), str(space), str(root), timeout=300)
     if "setup" in result["errors"]:
         pytest.fail("setup failed:\n" + result["errors"]["setup"] + result["_stderr"][-3000:], pytrace=False)
@@ -295,6 +304,9 @@ def test_library_and_file_starts_stay_explicit_choices(run):
     e = steps(run, "explicit_choices")
     assert e["library"] == ["FINISHED"] and e["after_library"]["source"] == "m03"
     assert e["missing_file"] is not None and "not found" in e["missing_file"]
+    # A black file is refused in one line, and the material keeps the start it had.
+    assert e["black_file"] is not None and "reflects no light (every sample is 0)" in e["black_file"]
+    assert "\n" not in e["black_file"].strip() and e["after_black"]["source"] == "m03"
     assert e["not_principled"] is not None and "not a Principled BSDF" in e["not_principled"]
 
 

@@ -46,7 +46,8 @@ def project_file(basis, path: Path) -> np.ndarray:
     """Coefficients (K, 3) in ``basis`` (a :class:`~core.space.pca.PCSpace`) of a MERL ``.binary`` or neural ``.h5`` file.
 
     A MERL file's unmeasured cells are left out of the fit. Raises a :class:`~core.errors.CoreError` for
-    an unsupported, missing or unreadable file.
+    an unsupported, missing or unreadable file, and for one that reflects no light at the basis' cells
+    (every known sample 0: its projection would be a material no library holds, far outside the hull).
     """
     from ..brdf import merl
     from ..brdf import neural as nbrdf
@@ -60,10 +61,15 @@ def project_file(basis, path: Path) -> np.ndarray:
         if suffix == ".binary":
             table = merl.read_binary(path)
             known = table.measured.reshape(-1)[basis.cells_]
-            return basis.project(basis.cell_values(table.values), known=known)
-        g = merl_grid()
-        model = nbrdf.load(path)
-        return basis.project(model.evaluate_half_diff(g.half[basis.cells_], g.diff[basis.cells_]))
+            values = basis.cell_values(table.values)
+        else:
+            g = merl_grid()
+            values = nbrdf.load(path).evaluate_half_diff(g.half[basis.cells_], g.diff[basis.cells_])
+            known = np.ones(len(values), dtype=bool)
+        if not np.any(values[known] > 0.0):
+            what = "no cell the basis uses is measured" if not known.any() else "every sample is 0"
+            raise UsageError(f"{path}: reflects no light ({what}); a material to start from needs some reflectance")
+        return basis.project(values, known=known)
     except CoreError:
         raise
     except (OSError, ValueError) as exc:
