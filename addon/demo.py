@@ -267,7 +267,7 @@ def plot_path(space: ControlSpace, plan: list[Step], attribute: str, path: Path,
 
     k = space.attributes.index(attribute)
     xs = np.array([s.x for s in plan])
-    lib = coordinates(space.basis.to_lab(space.library_coefficients))
+    lib = space.library_coordinates
     lo = np.minimum(lib[:, :2].min(axis=0), xs[:, :2].min(axis=0))
     hi = np.maximum(lib[:, :2].max(axis=0), xs[:, :2].max(axis=0))
     lo, hi = lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)

@@ -93,8 +93,8 @@ def compare(old_path: Path, new_path: Path) -> dict:
                                          - coordinates(nb.to_lab(nb.training_coefficients_))).max(),
     }
     if hasattr(old, "basis"):
-        xo = coordinates(old.basis.to_lab(old.library_coefficients))
-        xn = coordinates(new.basis.to_lab(new.library_coefficients))
+        xo = old.library_coordinates
+        xn = new.library_coordinates
         out["library names equal"] = old.library_names == new.library_names
         out["library coordinates x"] = np.abs(xo - xn).max()
         out["library coefficients / max|coefficient|"] = (np.abs(old.library_coefficients - new.library_coefficients).max()

@@ -22,14 +22,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.space.control import ControlSpace, coordinates  # noqa: E402
+from core.space.control import ControlSpace  # noqa: E402
 from core.space.inverse import objective, solve, solve_continued, solve_slsqp  # noqa: E402
 
 
 def problems(space: ControlSpace, n: int, seed: int = 0):
     """``n`` edit problems ``(x0, targets, hold)`` drawn from the space's library."""
     rng = np.random.default_rng(seed)
-    x_all = coordinates(space.basis.to_lab(space.library_coefficients))
+    x_all = space.library_coordinates
     inside = x_all[space.hull.contains(x_all, tol=1e-9)]
     attributes = space.attributes
     for _ in range(n):

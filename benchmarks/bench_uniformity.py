@@ -176,7 +176,7 @@ def render_mask(camera: Camera) -> np.ndarray:
 
 def gradients(space: ControlSpace) -> dict:
     """Part 3: per attribute, the library median of |grad| of the normalised functional and the plateau fraction."""
-    x = coordinates(space.basis.to_lab(space.library_coefficients))
+    x = space.library_coordinates
     g = np.linalg.norm(space.functionals.gradient_normalised(x), axis=-1)  # (n, n_attr)
     median = np.median(g, axis=0)
     return {a: {"median": float(median[k]), "plateau_fraction": float(np.mean(g[:, k] < 0.1 * median[k])),

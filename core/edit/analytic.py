@@ -47,7 +47,7 @@ from threadpoolctl import threadpool_limits
 from ..brdf import colour
 from ..brdf.analytic import microfacet_d, smith_g2
 from ..artifact import ArtifactError, load_npz, save_npz
-from ..space.control import coordinates, functionals_recipe
+from ..space.control import functionals_recipe
 from ..perception.functionals import DEFAULT_N_CENTERS, SLIDER_RECIPE, AttributeFunctionals, StackedFunctionals
 from ..brdf.grid import merl_grid
 from ..space.hull import Hull, combine_tables, convex_combination_of_nearest
@@ -703,7 +703,7 @@ def build_from_space(space, n_cells: int = N_FIT_CELLS, log=None) -> AnalyticFun
     geom = CellGeometry.from_cells(fit_cells(space.basis.cells_, n_cells))
     rows = np.searchsorted(space.basis.cells_, geom.cells)
     values = np.stack([space.basis.reconstruct_cells(c)[rows] for c in space.library_coefficients])
-    x = coordinates(space.basis.to_lab(space.library_coefficients))
+    x = space.library_coordinates
     scores = space.mos_values(x)
     provenance = {"scores": space.score_kind, "source": f"library of {space.label}", "fit_cells": len(geom.cells),
                   "metric": "log-relative", "functionals": dict(SLIDER_RECIPE),

@@ -513,7 +513,7 @@ class EditState:
         if not self.requested_:
             return None
         names = list(self.requested_)
-        library = coordinates(self.space.basis.to_lab(self.space.library_coefficients))
+        library = self.space.library_coordinates
         values = self.space.attribute_values(library)[:, [self.space.attributes.index(n) for n in names]]
         close = np.all(np.abs(values - np.array([self.requested_[n] for n in names])) <= within, axis=1)
         if not close.any():

@@ -432,7 +432,7 @@ def build_report(out_dir, space: ControlSpace, data: RatingData | None = None, l
 
         corr, source, corr_attributes = attribute_correlation(data.mos), "MOS of the rated stimuli", data.mos.attributes
     else:
-        x = coordinates(space.basis.to_lab(space.library_coefficients))
+        x = space.library_coordinates
         corr = np.corrcoef(space.mos_values(x), rowvar=False)
         source = f"functionals over the library, trained on {space.score_kind} scores"
         corr_attributes = attributes

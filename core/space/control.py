@@ -158,6 +158,11 @@ class ControlSpace:
         x = np.asarray(x, dtype=np.float64)
         return self.functionals.predict(x.reshape(-1, x.shape[-1])).reshape(*x.shape[:-1], -1)
 
+    @property
+    def library_coordinates(self) -> np.ndarray:
+        """Control-space coordinates (n, K) of the library materials: the L / 100 of their per-PC Lab."""
+        return coordinates(self.basis.to_lab(self.library_coefficients))
+
     def library_index(self, name: str) -> int:
         try:
             return self.library_names.index(name)
