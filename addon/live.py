@@ -34,7 +34,7 @@ import numpy as np
 
 from ..core import limits
 from ..core.edit import presets as core_presets
-from ..core.edit.state import EditState, EditStateError
+from ..core.edit.state import EditState, check_releasable
 from ..core.space.control import coordinates
 from . import guard, nodes, plot, session, stored
 from .stored import check_stored, current_lab, stored_state_problem
@@ -328,8 +328,7 @@ def release(material, loaded, name: str) -> bool:
     attribute the space lacks.
     """
     props = material.perceptual
-    if name not in loaded.space.attributes:
-        raise EditStateError(f"cannot release unknown attribute {name!r}; known: {', '.join(loaded.space.attributes)}")
+    check_releasable(loaded.space, [name])  # before the pending moves are solved: an unknown name changes nothing
     if not props.source or not stored.is_targeted(props, name):
         return False
     update(material, loaded, look=False)

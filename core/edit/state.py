@@ -288,6 +288,14 @@ class EditStateError(CoreError, ValueError):
     """An edit state's input or stored form is not valid; the message names the field and what is expected."""
 
 
+def check_releasable(space: ControlSpace, names) -> None:
+    """Raise :class:`EditStateError` naming the first of the attributes ``names`` that ``space`` lacks, for
+    :meth:`EditState.release` and the callers that check before they release."""
+    unknown = [n for n in names if n not in space.attributes]
+    if unknown:
+        raise EditStateError(f"cannot release unknown attribute {unknown[0]!r}; known: {', '.join(space.attributes)}")
+
+
 def _lab_array(value, k: int, where: str) -> np.ndarray:
     """``value`` as a float64 (k, 3) per-component Lab, finite and within +-:data:`LAB_LIMIT`."""
     try:
@@ -434,10 +442,7 @@ class EditState:
         :class:`EditOutcome`, or None when nothing was solved. Names not set are ignored; unknown ones raise.
         """
         names = [names] if isinstance(names, str) else list(names)
-        unknown = [n for n in names if n not in self.space.attributes]
-        if unknown:
-            raise EditStateError(f"cannot release unknown attribute {unknown[0]!r}; known: "
-                                 f"{', '.join(self.space.attributes)}")
+        check_releasable(self.space, names)
         kept = {n: v for n, v in self.targets.items() if n not in names}
         if len(kept) == len(self.targets):
             return None
