@@ -84,7 +84,7 @@ def outdated_space(provenance) -> bool:
     """Whether a control space of this ``provenance`` was built otherwise than this version's builds: its
     functionals by another recipe (:func:`outdated_functionals`), or without a slider scale, so that its
     sliders are linear in the functionals (:mod:`.scale`; the provenance names the scale it measured)."""
-    return outdated_functionals(provenance) or not isinstance(provenance, dict) or "slider_scale" not in provenance
+    return outdated_functionals(provenance) or "slider_scale" not in provenance  # a non-dict is outdated first
 
 
 @dataclass
