@@ -258,11 +258,13 @@ def plot_contact_sheet(plan: list[Step], attribute: str, space: ControlSpace, ma
 def plot_path(space: ControlSpace, plan: list[Step], attribute: str, path: Path, size: int = 160) -> None:
     """The steps in the (L1, L2) plane over the attribute's heat map, and the attribute along the path.
 
-    The heat map is the slice at the path's mean L3..L5, veiled outside the hull's section; the dashed
-    line is the hull's shadow on the plane (where some L3..L5 gives a valid material). An edit that
-    stops at the hull runs along its boundary in 5-D, so steps may lie outside one slice's section.
+    The heat map is the slice at the path's mean L3..L5, veiled outside the hull's shadow on the plane
+    (dashed: where no L3..L5 gives a real material, so no step can lie there); the white line is the
+    hull's section of that one slice. Each step has L3..L5 of its own, so a step inside the hull in 5-D
+    may lie outside the slice's section, never outside the shadow.
     """
     from matplotlib import patheffects
+    from matplotlib.path import Path as Polygon
     from scipy.spatial import ConvexHull
 
     k = space.attributes.index(attribute)
@@ -277,16 +279,17 @@ def plot_path(space: ControlSpace, plan: list[Step], attribute: str, path: Path,
     grid[..., 0], grid[..., 1] = np.meshgrid(u, v)
     values = space.attribute_values(grid)[..., k]
     inside = space.hull.contains(grid.reshape(-1, 5)).reshape(size, size)
+    shadow = ConvexHull(lib[:, :2]).vertices
+    shaded = Polygon(lib[shadow, :2]).contains_points(grid[..., :2].reshape(-1, 2), radius=1e-9).reshape(size, size)
 
     fig = _figure(10.5, 4.6)
     left, right = fig.subplots(1, 2, width_ratios=[1.25, 1])
     extent = (lo[0], hi[0], lo[1], hi[1])
     im = left.imshow(values, origin="lower", extent=extent, aspect="auto", cmap="magma", vmin=0, vmax=1)
-    left.imshow(np.where(inside, np.nan, 1.0), origin="lower", extent=extent, aspect="auto",
-                cmap="Greys", vmin=0, vmax=1.6, alpha=0.55)  # grey veil outside the hull
+    left.imshow(np.where(shaded, np.nan, 1.0), origin="lower", extent=extent, aspect="auto",
+                cmap="Greys", vmin=0, vmax=1.6, alpha=0.55)  # grey veil outside the hull's shadow
     if inside.any() and not inside.all():
         left.contour(u, v, inside.astype(float), levels=[0.5], colors="white", linewidths=0.8)
-    shadow = ConvexHull(lib[:, :2]).vertices
     left.plot(*lib[np.append(shadow, shadow[0]), :2].T, "--", color="0.85", lw=0.8, label="hull's shadow")
     left.scatter(lib[:, 0], lib[:, 1], s=6, color="0.8", edgecolors="none", label="library materials")
     left.plot(xs[:, 0], xs[:, 1], "-", color="cyan", lw=1.5)
@@ -300,7 +303,8 @@ def plot_path(space: ControlSpace, plan: list[Step], attribute: str, path: Path,
     fig.colorbar(im, ax=left, label=f"{attribute} (0-1) at the path's mean L3..L5")
     left.set_xlabel("L1 / 100 (first control-space coordinate)")
     left.set_ylabel("L2 / 100")
-    left.set_title("path in the L1-L2 plane (white: hull section of the slice; veiled: outside)", fontsize=9)
+    left.set_title("path in the L1-L2 plane (veiled: no real material at any L3..L5;\n"
+                   "white: the hull's section at the path's mean L3..L5)", fontsize=9)
     left.legend(loc="lower right", fontsize=7, framealpha=0.7)
 
     steps = [s.index for s in plan]

@@ -165,6 +165,13 @@ def _setup_black_binary(tmp_path: Path) -> None:
     write_binary(tmp_path / "black.binary", np.zeros((90, 90, 180, 3)))
 
 
+def _setup_procedural_basis(tmp_path: Path) -> None:
+    """A basis that says it was fitted to the procedural library, as the built-in space's is."""
+    basis = make_synthetic_space().basis
+    basis.provenance_ = {"source": "procedural analytic library (seed 2016)", "n_materials": 12}
+    basis.save(tmp_path / "procedural.npz")
+
+
 def _setup_links(tmp_path: Path, artefacts: Path) -> None:
     os.link(artefacts / "space.npz", tmp_path / "hardlink.npz")
     os.symlink(artefacts / "space.npz", tmp_path / "symlink.npz")
@@ -210,6 +217,8 @@ CASES = [
     ("build-space-download-offline", ["build-space", "--out", "s.npz", "--download"], "cannot reach", None),
     ("report-download-offline", ["report", "--out", "rep", "--download"], "cannot reach", None),
     ("agreement-download-offline", ["agreement", B, "--download"], "cannot reach", None),
+    ("agreement-procedural-basis", ["agreement", "procedural.npz"], "not to the MERL materials",
+     _setup_procedural_basis),
     ("analytic-download-offline", ["analytic-functionals", "--basis", B, "--download"], "cannot reach", None),
     ("fetch-data-offline", ["fetch-data", "--dataset", "serrano2016", "--dest", "data"], "cannot reach", None),
     ("build-space-no-data", ["build-space", "--out", "s.npz"], "Upstream data not found", None),
@@ -236,6 +245,7 @@ CASES = [
      _setup_black_binary),
     ("edit-file-black", ["edit", S, "--file", "black.binary"], "reflects no light", _setup_black_binary),
     ("edit-file-fifo", ["edit", S, "--file", "fifo.binary"], "not a regular file", None),
+    ("edit-export-png", ["edit", S, "--material", "m01", "--export", "x.png"], "name the file with .binary", None),
     ("edit-on-a-basis", ["edit", B, "--material", "m01"], "is a PC basis", None),
     ("edit-unknown-material", ["edit", S, "--material", "nope"], "nope", None),
     ("similarity-fifo", ["similarity", S, "m01", "fifo.binary"], "not a regular file", None),
@@ -407,7 +417,7 @@ def test_core_error_spanning_lines_is_printed_as_one(monkeypatch, capsys):
 
 def test_case_count():
     """The table's size, so the closing note's count of cases stays true (update both together)."""
-    assert len(CASES) == len({c[0] for c in CASES}) == 104  # ids unique
+    assert len(CASES) == len({c[0] for c in CASES}) == 106  # ids unique
     assert REAL_PROCESS <= {c[0] for c in CASES}
 
 

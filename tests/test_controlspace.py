@@ -310,3 +310,75 @@ def test_the_colour_benchmark_reports_every_control(space, tmp_path, capsys):
     for line in ("1. luminance after saturation", "s = 2.5:", "2. largest attribute move", "f = 0.5: Bright"):
         assert line in out, out
     assert limits.SATURATION == limit  # the benchmark lifted the limit only while it ran
+
+
+def test_cli_edit_says_when_nothing_is_edited_and_exports_only_merl_files(space_file, tmp_path, capsys):
+    assert main(["edit", str(space_file), "--material", "m04"]) == 0
+    assert "nothing edited: these are the material's own values" in capsys.readouterr().out
+    assert main(["edit", str(space_file), "--material", "m04", "--set", "glossy=0.6"]) == 0
+    assert "nothing edited" not in capsys.readouterr().out
+    assert main(["edit", str(space_file), "--material", "m04", "--export", str(tmp_path / "x.png")]) == 1
+    assert "name the file with .binary (e.g. x.binary)" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_cli_project_keeps_files_that_share_a_name(space_file, tmp_path, capsys):
+    # A material's measured and neural files, or two folders' copies, share a stem: each keeps its result.
+    files = []
+    for folder, value in (("a", "0.3"), ("b", "0.8")):
+        (tmp_path / folder).mkdir()
+        files.append(tmp_path / folder / "x.binary")
+        assert main(["edit", str(space_file), "--material", "m04", "--set", f"glossy={value}",
+                     "--export", str(files[-1])]) == 0
+    capsys.readouterr()
+    assert main(["project", str(space_file), *map(str, files), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert list(result) == [str(f) for f in files]
+    assert result[str(files[0])]["attributes"]["glossy"] < result[str(files[1])]["attributes"]["glossy"]
+    assert main(["project", str(space_file), str(files[0]), "--json"]) == 0
+    assert list(json.loads(capsys.readouterr().out)) == ["x"]
+
+
+def test_a_missed_target_from_far_outside_the_hull_says_so(space):
+    from core.edit.state import OUTSIDE_NOTE, EditState
+
+    inside = EditState.from_library(space, "m04")
+    assert inside.start_outside() < 1e-9 and inside.outside_note() == ""  # a library material: on the hull
+    far = inside.start.copy()
+    far[0, 0] += 100.0  # L of the first component: 1 (L / 100) more, beyond the library there
+    state = EditState(space, far, "far")
+    assert state.start_outside() > OUTSIDE_NOTE
+    state.set_attributes({"glossy": 1.0 if state.start_attributes()["glossy"] < 0.5 else 0.0})
+    if state.reached:
+        pytest.skip("the far start reached its target on this space")
+    assert "outside the space's real materials, where its attributes are extrapolated" in state.status()
+
+
+def test_printed_slider_values_never_read_minus_zero():
+    from core.cli.common import shown
+
+    assert shown(-0.0036) == " 0.00" and shown(-0.11) == "-0.11" and shown(0.456) == " 0.46"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["edit", "{space}", "--materal", "m04"], "unrecognized option --materal (did you mean --material?)"),
+    (["--verison"], "unrecognized option --verison (did you mean --version?)"),
+    (["project", "{space}", "x.binary", "--jsn"], "unrecognized option --jsn (did you mean --json?)"),
+])
+def test_a_mistyped_option_is_named_before_any_missing_argument(space_file, capsys, argv, message):
+    # argparse alone said "one of the arguments --material --file is required" or "COMMAND required".
+    with pytest.raises(SystemExit) as exit_:
+        main([a.format(space=space_file) for a in argv])
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_abbreviated_options_and_negative_values_still_parse(space_file, capsys):
+    assert main(["edit", str(space_file), "--mat", "m04", "--set", "glossy=0.6", "--hue", "-30", "--js"]) == 0
+    assert json.loads(capsys.readouterr().out)["colour"]["hue_shift_deg"] == -30.0
+
+
+def test_an_unknown_material_is_answered_with_names_spelled_like_it(space_file, capsys):
+    assert main(["edit", str(space_file), "--material", "m044"]) == 1
+    err = capsys.readouterr().err
+    assert "no material 'm044' in this space's library" in err and "did you mean m04" in err
+    assert "`python -m core info SPACE` lists them" in err and len(err.strip().splitlines()) == 1

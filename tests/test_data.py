@@ -438,7 +438,7 @@ def test_verify_reports_missing_resized_and_altered_files(fake):
     assert "names.txt: size 5 bytes" in problems[1]
     assert "s1.json: checksum mismatch" in problems[2]
     assert data.verify(fake.dest / "nowhere", "serrano2016", manifest=fake.manifest)[0].endswith(
-        "--dataset serrano2016"
+        f"--dataset serrano2016 --dest {fake.dest / 'nowhere'}"  # the fix fills the folder given, not the cache
     )
 
 
@@ -597,6 +597,25 @@ def test_cli_fetch_and_verify(fake, monkeypatch, capsys):
     assert _cli(["fetch-data", "--dataset", "merl_nbrdf", "--dest", dest]) == 1
     err = capsys.readouterr().err
     assert "error: merl_nbrdf.zip: not a readable zip" in err and "Traceback" not in err
+
+
+def test_cli_verify_checks_the_folder_the_project_reads_and_writes_nothing_there(fake, monkeypatch, capsys, tmp_path):
+    for name, url in fake.base_urls.items():
+        fake.manifest["datasets"][name]["url"] = url
+    monkeypatch.setattr(data, "load_manifest", lambda path=None: fake.manifest)
+    monkeypatch.setattr(data, "default_cache_dir", lambda: tmp_path / "cache")
+    assert _cli(["fetch-data", "--dataset", "all", "--dest", str(fake.dest)]) == 0
+    for stamp in fake.dest.glob(f"*/{data.STAMP_NAME}"):  # the download's own stamps
+        stamp.unlink()
+    capsys.readouterr()
+    monkeypatch.setenv(data.ENV_VAR, str(fake.dest))
+    assert _cli(["fetch-data", "--verify"]) == 0  # the folder MATERIAL_APPEARANCE_DATA names, not the cache
+    assert f"present and verified in {fake.dest / 'merl_nbrdf'}" in capsys.readouterr().err
+    assert not list(fake.dest.glob(f"*/{data.STAMP_NAME}"))  # the user's folder is only read
+    monkeypatch.delenv(data.ENV_VAR)
+    assert _cli(["fetch-data", "--verify", "--dataset", "merl_nbrdf", "--dest", str(tmp_path / "none")]) == 1
+    err = capsys.readouterr().err  # the fix names the folder given
+    assert f"fetch-data --dataset merl_nbrdf --dest {tmp_path / 'none'}" in err
 
 
 def test_terminal_progress_draws_one_updating_line():

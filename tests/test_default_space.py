@@ -1,6 +1,7 @@
 """The embedded default: built offline from committed code, labelled as predicted everywhere."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,9 +47,15 @@ def test_presets_made_with_it_record_the_label(default_space):
     assert "predicted" in applied.result["space_label"]
 
 
-def presets_dir():
-    from pathlib import Path
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).resolve().parents[1] / "presets")
+                                         .glob("builtin-*.json")))
+def test_every_shipped_builtin_preset_reaches_its_targets(default_space, name):
+    preset = presets.load(presets_dir() / name)
+    _, outcome = presets.apply(default_space, preset)
+    assert outcome.reached, {a: (outcome.before[a], v, outcome.after[a]) for a, v in preset.recipe.targets.items()}
 
+
+def presets_dir():
     return Path(__file__).resolve().parents[1] / "presets"
 
 

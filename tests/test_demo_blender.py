@@ -48,7 +48,7 @@ def demo(extension_zip, synthetic_space, tmp_path_factory) -> dict:
 
 def test_runs_through_the_installed_extension(demo):
     assert "enabled bl_ext.pm_demo.perceptual_materials" in demo["stdout"]
-    assert "demo: m00 made less metallic-like, in 2 steps" in demo["stdout"]  # from about 0.97 to 0.3
+    assert "demo: m00 made less metallic-like, in 1 slider step (2 states)" in demo["stdout"]  # about 0.97 to 0.3
 
 
 DEMO = str(blender_helpers.REPO_ROOT / "tools" / "demo_blender.py")

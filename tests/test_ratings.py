@@ -197,6 +197,22 @@ def test_empty_incomplete_and_non_json_files_are_skipped(tmp_path):
     assert report.participants == 5 and mos_of(table, "001", "plastic") == 0.25
 
 
+def test_the_data_stores_verified_stamp_is_not_a_survey(tmp_path):
+    # fetch-data stamps a verified dataset folder with a hidden .verified.json beside surveys/: the dataset
+    # folder once read as a folder of one (incomplete) survey.
+    from core.upstream import store
+
+    dataset = tmp_path / "serrano2016"
+    folder = write_study(dataset, column_surveys("001", "plastic", [2] * 5))
+    store.mark_verified(tmp_path, "serrano2016")
+    (folder / store.STAMP_NAME).write_text("{}")  # a stray hidden file among the surveys is not one either
+    assert (dataset / store.STAMP_NAME).is_file()
+    for given in (dataset, folder):
+        table, report = ratings.compute_mos(given)
+        assert report.participants == 5 and report.incomplete_surveys == () and mos_of(table, "001", "plastic") == 0.25
+        assert report.ignored_files == (store.STAMP_NAME,)
+
+
 @pytest.mark.parametrize("mutate, message", [
     (lambda s: s["3"]["answers"].pop("rough"), "entry 3: no rating for ['rough']"),
     (lambda s: s["2"]["answers"].update(glossy="6"), "entry 2: glossy: rating '6'"),
@@ -218,7 +234,7 @@ def test_unreadable_json_and_unknown_images_raise(tmp_path):
     with pytest.raises(ValueError, match="p000.json: not valid JSON.*survey"):
         ratings.compute_mos(folder)
     folder = write_study(tmp_path / "b", column_surveys("001", "plastic", [3] * 5), names=["002", CONTROL])
-    with pytest.raises(ValueError, match="not in the stimulus list"):
+    with pytest.raises(ValueError, match=r"are not in the stimulus list \S*names.txt \(2 names\), e\.g\. \['001'"):
         ratings.compute_mos(folder)
     with pytest.raises(ValueError, match=r"no survey files"):
         ratings.compute_mos(tmp_path)

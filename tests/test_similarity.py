@@ -73,6 +73,9 @@ def test_find_example_has_equal_rmse_and_different_brightness(synthetic_space):
     assert abs(ex.rmse_ab - ex.rmse_ac) <= 0.02 * max(ex.rmse_ab, ex.rmse_ac)
     assert ex.distance_ac - ex.distance_ab > 0.3
     assert similarity.find_example(synthetic_space, "bright") == ex  # deterministic
+    # At tolerance 0 only a pair against itself has equal RMSEs: that is no example (it once was one).
+    with pytest.raises(ValueError, match="no two pairs have RMSEs within 0% of each other"):
+        similarity.find_example(synthetic_space, "bright", tolerance=0.0)
 
 
 def test_cli_pair_json_and_errors(space_file, capsys):

@@ -1,8 +1,11 @@
 """The human-rated control space built from the upstream data, end to end (about two minutes)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from core.edit import presets
 from core.space.control import ControlSpace, coordinates
 from core.edit.state import edit
 from core.perception.functionals import SLIDER_RECIPE, nested_cv_mse
@@ -89,6 +92,14 @@ def test_paper_edits_move_the_attribute_the_right_way(space, material, attribute
     assert outcome.after[attribute] > before + 0.15
     assert outcome.reached or outcome.at_boundary
     assert space.hull.contains(coordinates(outcome.lab), tol=1e-7)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).resolve().parents[1] / "presets")
+                                         .glob("paper-*.json")))
+def test_every_shipped_paper_preset_reaches_its_targets(space, name):
+    preset = presets.load(Path(__file__).resolve().parents[1] / "presets" / name)
+    _, outcome = presets.apply(space, preset)
+    assert outcome.reached, {a: (outcome.before[a], v, outcome.after[a]) for a, v in preset.recipe.targets.items()}
 
 
 def test_every_library_material_is_inside_the_hull(space):

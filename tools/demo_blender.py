@@ -151,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
         except (installed_errors, OSError) as exc:
             print(f"error: {one_line(exc)}", file=sys.stderr)
             return 1
-    print(f"demo: {report['title']}, in {len(report['steps'])} steps, {time.perf_counter() - started:.0f} s; "
+    moves = len(report["steps"]) - 1  # the states, the start included
+    print(f"demo: {report['title']}, in {moves} slider step{'s' if moves != 1 else ''} ({len(report['steps'])} "
+          f"states), {time.perf_counter() - started:.0f} s; "
           f"{report['space']['label']}")
     for name in report["files"]:
         print(f"  {args.out / name}")

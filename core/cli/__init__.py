@@ -27,6 +27,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def check_options(parser: argparse.ArgumentParser, argv: list[str]) -> None:
+    """Refuse a mistyped ``--option`` before argparse parses ``argv``: argparse reports a missing required
+    argument or command first ("one of --material --file is required" for ``--materal``), which hides the typo.
+    Exits with argparse's usage error (2) naming the option, and the nearest known ones."""
+    import difflib
+
+    commands = parser._subparsers._group_actions[0].choices  # argparse keeps its sub-parsers only there
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    target = commands.get(chosen, parser)
+    known = [o for action in target._actions for o in action.option_strings]
+    known += [o for action in parser._actions for o in action.option_strings] if target is not parser else []
+    for token in argv:
+        if token == "--":
+            return
+        name = token.split("=", 1)[0]
+        # Long options only (a negative number is a value), and argparse's unambiguous abbreviations pass.
+        if name.startswith("--") and len(name) > 2 and not any(o.startswith(name) for o in known):
+            near = difflib.get_close_matches(name, known, n=2, cutoff=0.6)
+            target.error(f"unrecognized option {name}" + (f" (did you mean {' or '.join(near)}?)" if near else ""))
+
+
 def _os_error_line(exc: OSError) -> str:
     """One line naming the file and the system's reason, e.g. ``out.npz: No space left on device``."""
     reason = exc.strerror or str(exc)
@@ -51,7 +72,9 @@ def main(argv=None) -> int:
     closed pipe (``| head``) with 141, as a shell's SIGPIPE would, silently. Other exceptions are bugs
     and keep their traceback.
     """
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    check_options(parser, sys.argv[1:] if argv is None else list(argv))
+    args = parser.parse_args(argv)
     try:
         try:
             return args.func(args)

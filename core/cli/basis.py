@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (add_data_options, basis_of, data_dir, in_range, load_space, not_inside, project_file,
+from .common import (add_data_options, basis_of, data_dir, in_range, load_space, not_inside, project_file, shown,
                      stderr_progress, writable_output)
 from ..upstream.layout import NBRDF, Upstream
 
@@ -38,7 +38,7 @@ def cmd_project(args) -> int:
 
     space = load_space(args.space)
     result = {}
-    for name in args.files:
+    for name, label in zip(args.files, file_labels(args.files)):
         path = Path(name)
         lab = basis_of(space).to_lab(project_file(basis_of(space), path))
         entry = {"L": lab[:, 0].tolist(), "a": lab[:, 1].tolist(), "b": lab[:, 2].tolist()}
@@ -47,15 +47,23 @@ def cmd_project(args) -> int:
             entry["attributes"] = dict(zip(space.attributes, np.round(space.attribute_values(x), 4).tolist()))
             entry["mos"] = dict(zip(space.attributes, np.round(space.mos_values(x), 4).tolist()))
             entry["scores"] = space.score_kind
-        result[path.stem] = entry
+        result[label] = entry
     if args.json:
         print(json.dumps(result, indent=1))
     else:
         for stem, entry in result.items():
             print(f"{stem:<32} L = " + " ".join(f"{v:8.2f}" for v in entry["L"]))
             for attribute, value in entry.get("attributes", {}).items():
-                print(f"    {attribute:<10} {value:5.2f}  " + "#" * int(round(20 * value)))
+                print(f"    {attribute:<10} {shown(value)}  " + "#" * int(round(20 * value)))
     return 0
+
+
+def file_labels(names) -> list[str]:
+    """How each file of ``names`` is named in the output: its stem, or the path as given where another file
+    has the same stem (a material's measured and neural files, say), so that no result hides another."""
+    stems = [Path(n).stem for n in names]
+    shared = {s for s in stems if stems.count(s) > 1}
+    return [str(n) if s in shared else s for n, s in zip(names, stems)]
 
 
 def add_cli(sub) -> None:

@@ -22,11 +22,13 @@ __all__ = [
     "basis_of",
     "data_dir",
     "in_range",
+    "library_index",
     "load_space",
     "not_an_input",
     "not_inside",
     "one_line",
     "project_file",
+    "shown",
     "stderr_progress",
     "writable_output",
 ]
@@ -35,6 +37,19 @@ __all__ = [
 def one_line(message) -> str:
     """``message`` with every run of whitespace (newlines included) made one space."""
     return " ".join(str(message).split())
+
+
+def library_index(space, name: str) -> int:
+    """The index of library material ``name`` of ``space``; a :class:`CliError` naming close names otherwise."""
+    try:
+        return space.library_index(name)
+    except KeyError as exc:
+        raise CliError(f"{exc.args[0]} (`python -m core info SPACE` lists them)") from None
+
+
+def shown(value: float) -> str:
+    """A slider value as printed, 5 characters with 2 decimals: -0.004 shows as 0.00, not -0.00."""
+    return f"{round(float(value), 2) + 0.0:5.2f}"
 
 
 def data_dir(args, datasets) -> Path:

@@ -56,6 +56,11 @@ def cmd_agreement(args) -> int:
     from ..space.basis import agreement
 
     space = basis_of(load_space(args.space))
+    source = str(space.provenance_.get("source", "merl_nbrdf"))  # bases saved before provenance: build-basis's
+    if not source.startswith("merl_nbrdf"):
+        raise CliError(f"{args.space}: its basis was fitted to the {source}, not to the MERL materials, so its "
+                       "coordinates have nothing to agree with; give a basis from `python -m core build-basis` or a "
+                       "space from `python -m core build-space`")
     root = data_dir(args, (SERRANO,))
     result = agreement(space, Upstream(root).serrano_dir)
     if args.json:

@@ -23,14 +23,19 @@ def run_fetch_data(args) -> int:
     to stderr as one message each, without a traceback.
     """
     names = store.DATASETS if args.dataset == "all" else (args.dataset,)
-    dest = Path(args.dest).expanduser() if args.dest else store.default_cache_dir()
+    env = os.environ.get(store.ENV_VAR, "")
+    cache = store.default_cache_dir()
+    # --verify alone checks the folder the project reads: the one MATERIAL_APPEARANCE_DATA names, if set.
+    dest = Path(args.dest or (env if args.verify and env else cache)).expanduser()
+    # Only the per-user cache is stamped (the stamp spares later uses hashing it); a folder of the user's
+    # own, maybe shared or read-only, is only read (resolve_data_dir never reads a stamp there).
+    stamp = dest.resolve() == cache.resolve()
     if not args.verify:
         try:  # before any download: the folder must be able to take it
             writable_output(dest, "--dest", folder=True)
         except CoreError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
-    env = os.environ.get(store.ENV_VAR, "")
     if env and Path(env).expanduser().resolve() != dest.resolve() and not args.verify:
         print(f"note: {store.ENV_VAR}={env} is set, so the project reads data from there, not from {dest}",
               file=sys.stderr)
@@ -40,9 +45,10 @@ def run_fetch_data(args) -> int:
             problems = store.verify(dest, name)
             if not problems:
                 try:
-                    store.mark_verified(dest, name)
+                    if stamp:
+                        store.mark_verified(dest, name)
                 except OSError:
-                    pass  # e.g. a read-only folder: still verified, only not stamped
+                    pass  # e.g. a read-only cache: still verified, only not stamped
                 print(f"{name}: present and verified in {dest / name}", file=sys.stderr)
                 continue
             if args.verify:
@@ -85,6 +91,8 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
                         help="which dataset (default all)")
     parser.add_argument("--dest", metavar="DIR", default=None,
                         help=f"data root to fill (default the per-user cache, {store.default_cache_dir()})")
-    parser.add_argument("--verify", action="store_true", help="only check the files already there; no network")
+    parser.add_argument("--verify", action="store_true",
+                        help=f"only check the files already there (default the folder {store.ENV_VAR} names, if "
+                             "set); no network")
     parser.set_defaults(func=run_fetch_data)
     return parser

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import limits
-from .common import CliError, in_range, load_space, not_an_input, project_file, writable_output
+from .common import CliError, in_range, library_index, load_space, not_an_input, project_file, shown, writable_output
 
 
 def _parse_assignments(items, option, default=None, low=None, high=None, meaning="") -> dict[str, float]:
@@ -62,14 +62,14 @@ def cmd_edit(args) -> int:
     if args.export:
         writable_output(args.export, "--export")
         not_an_input(args.export, (args.space, args.file), "--export")
+        if args.export.suffix.lower() != ".binary":
+            raise CliError(f"--export {args.export}: the edited BRDF is written as a MERL table; name the file "
+                           f"with .binary (e.g. {args.export.with_suffix('.binary').name})")
     space = load_space(args.space)
     if not isinstance(space, ControlSpace):
         raise CliError(f"{args.space} is a PC basis; editing needs a control space (`python -m core build-space`)")
     if args.material:
-        try:
-            coefficients = space.library_coefficients[space.library_index(args.material)]
-        except KeyError as exc:
-            raise CliError(str(exc.args[0])) from None
+        coefficients = space.library_coefficients[library_index(space, args.material)]
         source = args.material
     else:
         coefficients = project_file(space.basis, Path(args.file))
@@ -93,6 +93,7 @@ def cmd_edit(args) -> int:
         "hold": hold,
         "reached": outcome.reached,
         "reaching_material": None if outcome.reached else state.reaching_material(),
+        "start_outside_hull": round(state.start_outside(), 6),
         "at_boundary": outcome.at_boundary,
         "before": outcome.before,
         "after": outcome.after,
@@ -115,7 +116,7 @@ def cmd_edit(args) -> int:
     for attribute in space.attributes:
         mark = " <- target" if attribute in targets else f" <- held (weight {hold[attribute]:g})" \
             if attribute in hold else ""
-        print(f"  {attribute:<10} {outcome.before[attribute]:5.2f} -> {outcome.after[attribute]:5.2f}{mark}")
+        print(f"  {attribute:<10} {shown(outcome.before[attribute])} -> {shown(outcome.after[attribute])}{mark}")
     if targets:
         where = " on the boundary of the space" if outcome.at_boundary else ""
         if outcome.reached:
@@ -126,9 +127,13 @@ def cmd_edit(args) -> int:
         else:
             other = state.reaching_material()
             print(f"  target not reached: the closest from this start{where}"
-                  + (f"; {other} has the values asked for (--material {other})" if other else ""))
+                  + (f"; {other} has the values asked for (--material {other})" if other else "")
+                  + state.outside_note())
         if coloured:
             print("  (by the attribute solve; the colour options then moved the values shown)")
+    elif not coloured:
+        print("  nothing edited: these are the material's own values (give --set ATTR=VALUE or a colour option "
+              "to edit it)")
     if args.export:
         print(f"  wrote {args.export}")
     return 0

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..edit import gamut
 from ..space.control import ControlSpace, coordinates
 from ..space.hull import Hull
-from .common import CliError, load_space
+from .common import CliError, library_index, load_space
 
 
 def _parse_box(text: str, dim: int) -> gamut.Box:
@@ -28,10 +28,7 @@ def _parse_box(text: str, dim: int) -> gamut.Box:
 
 
 def _printable_hull(space: ControlSpace, names: str) -> Hull:
-    try:
-        idx = [space.library_index(n.strip()) for n in names.split(",") if n.strip()]
-    except KeyError as exc:
-        raise CliError(str(exc.args[0])) from None
+    idx = [library_index(space, n.strip()) for n in names.split(",") if n.strip()]
     if len(set(idx)) <= space.hull.dim:
         raise CliError(f"--printable: name at least {space.hull.dim + 1} different materials (the printable "
                        f"gamut is their hull in {space.hull.dim}-D), got {len(set(idx))}")
@@ -49,10 +46,7 @@ def cmd_gamut(args) -> int:
         raise CliError(f"{args.space} is a PC basis; gamut mapping needs a control space")
     if args.keep not in space.attributes:
         raise CliError(f"unknown attribute {args.keep!r}; known: {', '.join(space.attributes)}")
-    try:
-        coefficients = space.library_coefficients[space.library_index(args.material)]
-    except KeyError as exc:
-        raise CliError(str(exc.args[0])) from None
+    coefficients = space.library_coefficients[library_index(space, args.material)]
     target = _parse_box(args.box, space.hull.dim) if args.box else _printable_hull(space, args.printable)
     x0 = coordinates(space.basis.to_lab(coefficients))
     try:

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..edit import similarity
 from ..space.control import ControlSpace
-from .common import CliError, in_range, load_space, project_file
+from .common import CliError, in_range, library_index, load_space, project_file
 
 
 def _material(space: ControlSpace, name: str) -> tuple[str, np.ndarray]:
@@ -18,10 +18,7 @@ def _material(space: ControlSpace, name: str) -> tuple[str, np.ndarray]:
     path = Path(name)
     if path.suffix.lower() in (".binary", ".h5"):
         return path.stem, project_file(space.basis, path)  # it refuses folders, FIFOs and missing files
-    try:
-        return name, space.library_coefficients[space.library_index(name)]
-    except KeyError as exc:
-        raise CliError(str(exc.args[0])) from None
+    return name, space.library_coefficients[library_index(space, name)]
 
 
 def cmd_similarity(args) -> int:

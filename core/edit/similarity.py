@@ -135,10 +135,11 @@ def find_example(space: ControlSpace, attribute: str = "bright", tolerance: floa
     dist = np.abs(phi[:, None] - phi[None, :])
     floor = np.quantile(rmse[np.triu_indices(len(idx), 1)], min_rmse_quantile)
     best, best_gap = None, -1.0
+    distinct = ~np.eye(len(idx), dtype=bool)  # B and C two materials, not one pair counted twice
     for a in range(len(idx)):
         r, d = rmse[a], dist[a]
         ok = (r > floor) & (np.arange(len(idx)) != a)
-        close = np.abs(r[:, None] - r[None, :]) <= tolerance * np.maximum(r[:, None], r[None, :])
+        close = distinct & (np.abs(r[:, None] - r[None, :]) <= tolerance * np.maximum(r[:, None], r[None, :]))
         gap = np.where(close & ok[:, None] & ok[None, :], d[None, :] - d[:, None], -np.inf)  # B rows, C columns
         b, c = np.unravel_index(np.argmax(gap), gap.shape)
         if gap[b, c] > best_gap:

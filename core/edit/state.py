@@ -280,6 +280,9 @@ FORMAT_VERSION = 1
 #: How near a library material's attributes must be to missed targets for the status to suggest starting from
 #: it (sliders' [0, 1] scale): within a twentieth, where the eye barely tells the values apart.
 REACH_HINT = 0.05
+#: How far outside the hull of real materials (L / 100) a start must lie for a missed target's status to say
+#: so: the projections of 90% of the MERL materials into the built-in space lie within 0.18 of its hull.
+OUTSIDE_NOTE = 0.05
 #: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
 LAB_LIMIT = 1e4
 
@@ -508,7 +511,18 @@ class EditState:
         where = "stopped at the boundary of real materials" if self.at_boundary else "closest from this start"
         other = self.reaching_material()
         hint = f"; start from {other} to reach {'it' if len(missed) == 1 else 'them'}" if other else ""
-        return f"not reached, {where}: " + ", ".join(missed) + hint
+        return f"not reached, {where}: " + ", ".join(missed) + hint + self.outside_note()
+
+    def start_outside(self) -> float:
+        """How far the start lies outside the hull of the space's real materials, in coordinates (L / 100; a
+        lower bound, 0 inside). Out there the functionals extrapolate, and far out a slider may not move it."""
+        return max(0.0, float(self.space.hull.signed_distance(coordinates(self.start))))
+
+    def outside_note(self) -> str:
+        """"; the start lies ... outside the real materials ..." when it lies beyond :data:`OUTSIDE_NOTE`, else ""."""
+        outside = self.start_outside()
+        return (f"; the start lies {outside:.2f} (L / 100) outside the space's real materials, where its attributes "
+                "are extrapolated" if outside > OUTSIDE_NOTE else "")
 
     def reaching_material(self, within: float = REACH_HINT) -> str | None:
         """The library material nearest the start (Euclidean, in control-space coordinates) whose attributes

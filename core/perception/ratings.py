@@ -553,10 +553,18 @@ def _resolve_survey_dir(survey_dir: str | os.PathLike) -> Path:
         if folder.exists():
             raise NotAFileError(f"{folder}: is not a folder; expected the folder of survey (*.json) files")
         raise MissingFileError(f"{folder}: no such folder of surveys")
-    # Accept the dataset folder too (serrano2016/), which holds surveys/ beside names.txt and attributes.txt.
-    if not any(folder.glob("*.json")) and (folder / SURVEYS).is_dir():
+    # Accept the dataset folder too (serrano2016/), which holds surveys/ beside names.txt and attributes.txt
+    # (and the store's hidden stamp, .verified.json, once the data were verified).
+    if not _survey_files(folder) and (folder / SURVEYS).is_dir():
         folder = folder / SURVEYS
     return folder
+
+
+def _survey_files(folder: Path) -> list[Path]:
+    """The survey files of ``folder`` in name order: its visible ``*.json`` files (a hidden one such as the
+    data store's ``.verified.json`` stamp is not a survey)."""
+    return sorted(p for p in folder.iterdir()
+                  if p.suffix.lower() == ".json" and not p.name.startswith(".") and p.is_file())
 
 
 def _answer(value, where: str) -> int:
@@ -637,8 +645,9 @@ def compute_mos(
 
     Rules, in the authors' order (each decision pinned by tests; see NOTES.md section 6):
 
-    1. Read every ``*.json`` file in name order; other files are ignored. A file holding ``null`` (empty) or
-       fewer than 13 entries (abandoned) is skipped; a complete but malformed one raises ``ValueError``.
+    1. Read every visible ``*.json`` file in name order; other files (and hidden ones) are ignored. A file
+       holding ``null`` (empty) or fewer than 13 entries (abandoned) is skipped; a complete but malformed one
+       raises ``ValueError``.
     2. Count only entries 1..11 of a survey (12 and 13 are the token and the list id).
     3. Drop a participant whose rating of the control image ``blue-fabric_5PCs.png`` is 4 or 5 on glossy,
        metallic or refsharp, on any of its presentations within entries 1..11.
@@ -665,16 +674,17 @@ def compute_mos(
         raise RatingsError(f"attributes {list(attributes)[:20]} lack {absent}, which the control-image check needs")
     if names is None and (dataset / "names.txt").exists():  # a folder or FIFO there is refused
         names = dataset / "names.txt"
+    listed = "the stimulus list given"
     if isinstance(names, (str, os.PathLike)):
+        listed = f"the stimulus list {names}"
         names = _read_lines(Path(names))
     known = None if names is None else tuple(dict.fromkeys(_stimulus_name(n) for n in names))
 
     # Steps 1-3: read, keep the first 11 entries, screen by the control image.
-    files = sorted(p for p in folder.iterdir() if p.is_file())
-    survey_paths = [p for p in files if p.suffix.lower() == ".json"]
+    survey_paths = _survey_files(folder)
     if not survey_paths:
         raise RatingsError(f"{folder}: no survey files (*.json)")
-    ignored = tuple(p.name for p in files if p.suffix.lower() != ".json")
+    ignored = tuple(p.name for p in sorted(folder.iterdir()) if p.is_file() and p not in survey_paths)
     empty, incomplete, dropped, kept = [], [], [], []
     control_cols = [attributes.index(a) for a in CONTROL_ATTRIBUTES]
     for path in survey_paths:
@@ -698,7 +708,8 @@ def compute_mos(
     if known is not None:
         strangers = sorted(set(images) - set(known))
         if strangers:
-            raise RatingsError(f"{folder}: rated images not in the stimulus list: {strangers[:10]}")
+            raise RatingsError(f"{folder}: {len(strangers)} rated images are not in {listed} ({len(known)} names), "
+                               f"e.g. {strangers[:5]}; give the list of every stimulus shown")
         stimuli = known
     else:
         stimuli = tuple(sorted(set(images)))

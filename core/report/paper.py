@@ -17,8 +17,9 @@
 - ``fig8_correlation.png``: Pearson correlation between attributes over the rated stimuli beside the
   paper's Fig. 8 (its lower triangle as printed in the text); the Pearson r between the two over the
   entries the text states (:data:`core.upstream.published.FIG8_PEARSON`) and over the whole printed triangle.
-- ``fig11_paths.png``: edit paths: a few library materials, one attribute raised in steps by the inverse
-  solve, the path drawn in the alpha_1 - alpha_2 slice through the start point.
+- ``fig11_paths.png``: edit paths: a few library materials, one attribute raised in equal slider steps,
+  each state solved from the start as the sliders solve it (:func:`core.edit.state.slider_path`), the path
+  drawn in the alpha_1 - alpha_2 slice through the start point.
 
 Figures that need the human-rated data (MOS, the participants' ratings, the stimuli's coordinates) are
 made only when it is available; with a saved space alone the page says what is missing and why, and
@@ -41,8 +42,8 @@ import numpy as np
 from ..figures import figure, save_png
 from ..artifact import write_text_atomic
 from ..space.control import ControlSpace, coordinates
+from ..edit.state import slider_path
 from ..perception.functionals import DEFAULT_BETAS, DEFAULT_RIDGES, cv_mse_grid
-from ..space.inverse import solve
 from ..upstream.published import FIG8_PEARSON, TABLE1_MSE, fig8_agreement
 from ..perception.ratings import ATTRIBUTE_LABELS
 
@@ -333,15 +334,13 @@ def fig_paths(path: Path, space: ControlSpace, steps: int = 6, n: int = 50) -> s
     lo, hi = points.min(axis=0), points.max(axis=0)
     notes = []
     for ax, (material, attribute) in zip(axes, choices):
-        x0 = coordinates(space.basis.to_lab(space.library_coefficients[space.library_index(material)]))
+        lab0 = space.basis.to_lab(space.library_coefficients[space.library_index(material)])
+        x0 = coordinates(lab0)
         k = space.attributes.index(attribute)
         v0 = float(space.attribute_values(x0)[k])
         targets = np.linspace(v0, v0 + 0.8 * (1.0 - v0), steps)
-        path_x, x = [x0], x0
-        for t in targets[1:]:
-            x = solve(space.stacked, space.hull, x, {attribute: float(t)}).x
-            path_x.append(x)
-        path_x = np.array(path_x)
+        # The slider's own states: each solved from the start, as the add-on solves them.
+        path_x = np.array([x0] + [coordinates(o.lab) for o in slider_path(space, lab0, attribute, targets[1:])])
         reached = space.attribute_values(path_x)[:, k]
         u = np.linspace(lo[0], hi[0], n)
         v = np.linspace(lo[1], hi[1], n)
@@ -360,7 +359,8 @@ def fig_paths(path: Path, space: ControlSpace, steps: int = 6, n: int = 50) -> s
         ax.set_ylabel("alpha_2 (L / 100)")
         notes.append(f"{material}: {attribute} {v0:.2f} -> {reached[-1]:.2f}")
     save_png(fig, path, dpi=110)
-    return ("Fig. 11: edit paths, one attribute raised in equal slider steps by the inverse solve "
+    return ("Fig. 11: edit paths, one attribute raised in equal slider steps, each state solved from the start as "
+            "the sliders solve it "
             "(red square: start). Background: the attribute in the alpha_1 - alpha_2 slice through the start point "
             "(later points also move in alpha_3..alpha_5, so it is indicative). " + "; ".join(notes) + ".")
 

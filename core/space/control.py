@@ -167,8 +167,14 @@ class ControlSpace:
         try:
             return self.library_names.index(name)
         except ValueError:
-            close = [n for n in self.library_names if name.lower() in n.lower()][:5]
-            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            import difflib
+
+            # Names that contain the one given, then names spelled like it (red-fabric2 -> red-fabric: the
+            # human-rated space's MERL names and the built-in library's differ).
+            close = [n for n in self.library_names if name.lower() in n.lower()]
+            close += [n for n in difflib.get_close_matches(name, self.library_names, n=3, cutoff=0.75)
+                      if n not in close]
+            hint = f"; did you mean {', '.join(close[:5])}?" if close else ""
             raise KeyError(f"no material {name!r} in this space's library of {len(self.library_names)}{hint}") from None
 
     # -- persistence ----------------------------------------------------------------------------

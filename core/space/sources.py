@@ -36,6 +36,11 @@ def load_space(path):
     except ArtifactError as exc:
         if kind is not None:  # a readable header of another kind: the basis loader's message is right
             raise
+        suffix = Path(path).suffix.lower()
+        if suffix != ".npz":  # not meant as one: say what it is instead of asking to rebuild it
+            raise ArtifactError(f"{path}: {f'a {suffix} file' if suffix else 'a file without a suffix'}, not a basis "
+                                "or a control space; give a .npz file from build-basis, build-space or "
+                                "build-default") from None
         # Damaged or foreign: either kind would do here, so the message's hint asks for either.
         basis, either = kind_words(PC_KIND), f"{kind_words(PC_KIND)} or {kind_words(SPACE_KIND)}"
         hint = rebuild_hint(PC_KIND)
@@ -56,7 +61,8 @@ def project_file(basis, path: Path) -> np.ndarray:
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".binary", ".h5"):
-        raise UsageError(f"{path}: unsupported file type {suffix!r}; expected a MERL .binary or a neural .h5 file")
+        what = "a folder" if path.is_dir() else f"unsupported file type {suffix!r}" if suffix else "no file type"
+        raise UsageError(f"{path}: {what}; expected a MERL .binary or a neural .h5 file")
     try:
         if suffix == ".binary":
             table = merl.read_binary(path)

@@ -358,7 +358,8 @@ def verify(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> list
     entry = _dataset(_manifest(manifest), dataset)
     folder = Upstream(data_root).dataset_dir(dataset)
     if not folder.is_dir():
-        return [f"{folder}: no such folder; download it with {FETCH_COMMAND} --dataset {dataset}"]
+        dest = "" if Path(data_root).expanduser().resolve() == default_cache_dir().resolve() else f" --dest {data_root}"
+        return [f"{folder}: no such folder; download it with {FETCH_COMMAND} --dataset {dataset}{dest}"]
     problems = []
     for rel, f in sorted(entry["files"].items()):
         path = folder / rel
