@@ -335,8 +335,11 @@ def test_cli_project_keeps_files_that_share_a_name(space_file, tmp_path, capsys)
     result = json.loads(capsys.readouterr().out)
     assert list(result) == [str(f) for f in files]
     assert result[str(files[0])]["attributes"]["glossy"] < result[str(files[1])]["attributes"]["glossy"]
-    assert main(["project", str(space_file), str(files[0]), "--json"]) == 0
-    assert list(json.loads(capsys.readouterr().out)) == ["x"]
+    assert main(["project", str(space_file), str(files[0]), str(files[0]), "--json"]) == 0
+    assert list(json.loads(capsys.readouterr().out)) == ["x"]  # one file named twice keeps its name
+    assert main(["similarity", str(space_file), *map(str, files), "--json"]) == 0
+    compared = json.loads(capsys.readouterr().out)
+    assert (compared["a"], compared["b"]) == (str(files[0]), str(files[1]))
 
 
 def test_a_missed_target_from_far_outside_the_hull_says_so(space):
@@ -364,6 +367,10 @@ def test_printed_slider_values_never_read_minus_zero():
     (["edit", "{space}", "--materal", "m04"], "unrecognized option --materal (did you mean --material?)"),
     (["--verison"], "unrecognized option --verison (did you mean --version?)"),
     (["project", "{space}", "x.binary", "--jsn"], "unrecognized option --jsn (did you mean --json?)"),
+    (["edit", "{space}", "--material", "m04", "--export", "a.binary", "--export=b.binary"],
+     "--export is given twice (--export a.binary, then --export=b.binary); give it once"),
+    (["edit", "{space}", "--mat", "m04", "--ma", "m05"], "--material is given twice"),
+    (["eidt", "{space}", "--json"], "invalid choice: 'eidt'"),  # a mistyped command, named as argparse does
 ])
 def test_a_mistyped_option_is_named_before_any_missing_argument(space_file, capsys, argv, message):
     # argparse alone said "one of the arguments --material --file is required" or "COMMAND required".
@@ -372,13 +379,18 @@ def test_a_mistyped_option_is_named_before_any_missing_argument(space_file, caps
     assert exit_.value.code == 2 and message in capsys.readouterr().err
 
 
-def test_abbreviated_options_and_negative_values_still_parse(space_file, capsys):
-    assert main(["edit", str(space_file), "--mat", "m04", "--set", "glossy=0.6", "--hue", "-30", "--js"]) == 0
+def test_abbreviated_options_and_negative_values_still_parse(space_file, capsys, tmp_path, monkeypatch):
+    assert main(["edit", str(space_file), "--mat", "m04", "--set", "glossy=0.6", "--set", "rough=0.4",
+                 "--hue", "-30", "--js"]) == 0  # --set takes many
     assert json.loads(capsys.readouterr().out)["colour"]["hue_shift_deg"] == -30.0
+    # argparse reads a token with a space as a value, even one that begins with "--"
+    monkeypatch.chdir(tmp_path)
+    assert main(["edit", str(space_file), "--material", "m04", "--export", "--odd name.binary"]) == 0
+    assert (tmp_path / "--odd name.binary").is_file()
 
 
 def test_an_unknown_material_is_answered_with_names_spelled_like_it(space_file, capsys):
     assert main(["edit", str(space_file), "--material", "m044"]) == 1
     err = capsys.readouterr().err
     assert "no material 'm044' in this space's library" in err and "did you mean m04" in err
-    assert "`python -m core info SPACE` lists them" in err and len(err.strip().splitlines()) == 1
+    assert f"`python -m core info {space_file}` lists them" in err and len(err.strip().splitlines()) == 1

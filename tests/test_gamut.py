@@ -101,7 +101,8 @@ def test_cli(synthetic_space, coords, tmp_path, capsys):
     code, out = run(["gamut", str(path), "--material", "m05", "--keep", "glossy",
                      "--printable", "m01,m04,m06,m09,m13,m17,m20,m24"], capsys)
     assert code == 0 and "inside the target set: yes" in out
-    for bad in (["--box=1,2:3"], ["--printable", "m01,m02"], [f"--box={box}", "--keep", "shiny"]):
-        argv = ["gamut", str(path), "--material", "m05", "--keep", "glossy", *bad]
+    for keep, bad in (("glossy", ["--box=1,2:3"]), ("glossy", ["--printable", "m01,m02"]),
+                      ("shiny", [f"--box={box}"])):
+        argv = ["gamut", str(path), "--material", "m05", "--keep", keep, *bad]
         code, out = run(argv, capsys)
         assert code == 1 and out.startswith("error:") and len(out.strip().splitlines()) == 1

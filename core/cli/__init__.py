@@ -30,22 +30,36 @@ def build_parser() -> argparse.ArgumentParser:
 def check_options(parser: argparse.ArgumentParser, argv: list[str]) -> None:
     """Refuse a mistyped ``--option`` before argparse parses ``argv``: argparse reports a missing required
     argument or command first ("one of --material --file is required" for ``--materal``), which hides the typo.
-    Exits with argparse's usage error (2) naming the option, and the nearest known ones."""
+    Exits with argparse's usage error (2) naming the option, and the nearest known ones; also for an option
+    of one value given twice (argparse keeps the last, so ``--export a.binary --export b.binary`` wrote one)."""
     import difflib
 
     commands = parser._subparsers._group_actions[0].choices  # argparse keeps its sub-parsers only there
     chosen = next((a for a in argv if not a.startswith("-")), None)
+    if chosen is not None and chosen not in commands:
+        return  # a mistyped command: argparse names it ("invalid choice") better than any option
     target = commands.get(chosen, parser)
-    known = [o for action in target._actions for o in action.option_strings]
-    known += [o for action in parser._actions for o in action.option_strings] if target is not parser else []
-    for token in argv:
+    actions = {o: action for action in target._actions for o in action.option_strings}
+    known = list(actions) + ([o for action in parser._actions for o in action.option_strings]
+                             if target is not parser else [])
+    given = {}
+    for i, token in enumerate(argv):
         if token == "--":
             return
         name = token.split("=", 1)[0]
-        # Long options only (a negative number is a value), and argparse's unambiguous abbreviations pass.
-        if name.startswith("--") and len(name) > 2 and not any(o.startswith(name) for o in known):
+        # Long options only (a negative number is a value); argparse reads a token with a space as a value too.
+        if not name.startswith("--") or len(name) < 3 or " " in token:
+            continue
+        matches = [o for o in known if o == name] or [o for o in known if o.startswith(name)]
+        if not matches:
             near = difflib.get_close_matches(name, known, n=2, cutoff=0.6)
             target.error(f"unrecognized option {name}" + (f" (did you mean {' or '.join(near)}?)" if near else ""))
+        action = actions.get(matches[0]) if len(matches) == 1 else None  # an ambiguous one: argparse says so
+        if isinstance(action, argparse._StoreAction):  # one value: a second would silently replace the first
+            shown = token if "=" in token else " ".join(argv[i : i + 2])
+            if action in given:
+                target.error(f"{matches[0]} is given twice ({given[action]}, then {shown}); give it once")
+            given[action] = shown
 
 
 def _os_error_line(exc: OSError) -> str:

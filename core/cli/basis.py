@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (add_data_options, basis_of, data_dir, in_range, load_space, not_inside, project_file, shown,
-                     stderr_progress, writable_output)
+from .common import (add_data_options, basis_of, data_dir, file_labels, in_range, load_space, not_inside,
+                     project_file, shown, stderr_progress, writable_output)
 from ..upstream.layout import NBRDF, Upstream
 
 # The basis is fitted to the 100 neural MERL reconstructions; more components than materials say nothing.
@@ -56,14 +56,6 @@ def cmd_project(args) -> int:
             for attribute, value in entry.get("attributes", {}).items():
                 print(f"    {attribute:<10} {shown(value)}  " + "#" * int(round(20 * value)))
     return 0
-
-
-def file_labels(names) -> list[str]:
-    """How each file of ``names`` is named in the output: its stem, or the path as given where another file
-    has the same stem (a material's measured and neural files, say), so that no result hides another."""
-    stems = [Path(n).stem for n in names]
-    shared = {s for s in stems if stems.count(s) > 1}
-    return [str(n) if s in shared else s for n, s in zip(names, stems)]
 
 
 def add_cli(sub) -> None:

@@ -8,6 +8,7 @@ sub-commands use.
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
@@ -21,6 +22,7 @@ __all__ = [
     "add_data_options",
     "basis_of",
     "data_dir",
+    "file_labels",
     "in_range",
     "library_index",
     "load_space",
@@ -39,12 +41,23 @@ def one_line(message) -> str:
     return " ".join(str(message).split())
 
 
-def library_index(space, name: str) -> int:
-    """The index of library material ``name`` of ``space``; a :class:`CliError` naming close names otherwise."""
+def file_labels(names) -> list[str]:
+    """How each file of ``names`` is named in the output: its stem, or the path as given where another file
+    has the same stem (a material's measured and neural files, say), so that no result hides another."""
+    distinct = list(dict.fromkeys(str(n) for n in names))  # one file named twice is one file
+    stems = [Path(n).stem for n in distinct]
+    shared = {s for s in stems if stems.count(s) > 1}
+    label = {n: n if s in shared else s for n, s in zip(distinct, stems)}
+    return [label[str(n)] for n in names]
+
+
+def library_index(space, name: str, path) -> int:
+    """The index of library material ``name`` of ``space`` (read from ``path``); a :class:`CliError` naming
+    close names, and how to list them all, otherwise."""
     try:
         return space.library_index(name)
     except KeyError as exc:
-        raise CliError(f"{exc.args[0]} (`python -m core info SPACE` lists them)") from None
+        raise CliError(f"{exc.args[0]} (`python -m core info {shlex.quote(str(path))}` lists them)") from None
 
 
 def shown(value: float) -> str:

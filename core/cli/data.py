@@ -27,8 +27,9 @@ def run_fetch_data(args) -> int:
     cache = store.default_cache_dir()
     # --verify alone checks the folder the project reads: the one MATERIAL_APPEARANCE_DATA names, if set.
     dest = Path(args.dest or (env if args.verify and env else cache)).expanduser()
-    # Only the per-user cache is stamped (the stamp spares later uses hashing it); a folder of the user's
-    # own, maybe shared or read-only, is only read (resolve_data_dir never reads a stamp there).
+    # A verification stamps only the per-user cache (the stamp spares later uses hashing it); a folder of
+    # the user's own, maybe shared or read-only, is only read. (A download stamps the folder it fills, and
+    # a cache without a stamp is hashed once on its next use and stamped then.)
     stamp = dest.resolve() == cache.resolve()
     if not args.verify:
         try:  # before any download: the folder must be able to take it
@@ -90,9 +91,8 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--dataset", choices=(*store.DATASETS, "all"), default="all",
                         help="which dataset (default all)")
     parser.add_argument("--dest", metavar="DIR", default=None,
-                        help=f"data root to fill (default the per-user cache, {store.default_cache_dir()})")
-    parser.add_argument("--verify", action="store_true",
-                        help=f"only check the files already there (default the folder {store.ENV_VAR} names, if "
-                             "set); no network")
+                        help=f"data root to fill or check (default the per-user cache, {store.default_cache_dir()}; "
+                             f"with --verify, the folder {store.ENV_VAR} names if it is set)")
+    parser.add_argument("--verify", action="store_true", help="only check the files already there; no network")
     parser.set_defaults(func=run_fetch_data)
     return parser

@@ -69,7 +69,7 @@ def cmd_edit(args) -> int:
     if not isinstance(space, ControlSpace):
         raise CliError(f"{args.space} is a PC basis; editing needs a control space (`python -m core build-space`)")
     if args.material:
-        coefficients = space.library_coefficients[library_index(space, args.material)]
+        coefficients = space.library_coefficients[library_index(space, args.material, args.space)]
         source = args.material
     else:
         coefficients = project_file(space.basis, Path(args.file))

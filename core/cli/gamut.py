@@ -27,8 +27,8 @@ def _parse_box(text: str, dim: int) -> gamut.Box:
         raise CliError(f"--box: {exc}") from None
 
 
-def _printable_hull(space: ControlSpace, names: str) -> Hull:
-    idx = [library_index(space, n.strip()) for n in names.split(",") if n.strip()]
+def _printable_hull(space: ControlSpace, names: str, where) -> Hull:
+    idx = [library_index(space, n.strip(), where) for n in names.split(",") if n.strip()]
     if len(set(idx)) <= space.hull.dim:
         raise CliError(f"--printable: name at least {space.hull.dim + 1} different materials (the printable "
                        f"gamut is their hull in {space.hull.dim}-D), got {len(set(idx))}")
@@ -46,8 +46,8 @@ def cmd_gamut(args) -> int:
         raise CliError(f"{args.space} is a PC basis; gamut mapping needs a control space")
     if args.keep not in space.attributes:
         raise CliError(f"unknown attribute {args.keep!r}; known: {', '.join(space.attributes)}")
-    coefficients = space.library_coefficients[library_index(space, args.material)]
-    target = _parse_box(args.box, space.hull.dim) if args.box else _printable_hull(space, args.printable)
+    coefficients = space.library_coefficients[library_index(space, args.material, args.space)]
+    target = _parse_box(args.box, space.hull.dim) if args.box else _printable_hull(space, args.printable, args.space)
     x0 = coordinates(space.basis.to_lab(coefficients))
     try:
         result = gamut.gamut_map(space, x0, args.keep, target)

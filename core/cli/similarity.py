@@ -10,15 +10,15 @@ import numpy as np
 
 from ..edit import similarity
 from ..space.control import ControlSpace
-from .common import CliError, in_range, library_index, load_space, project_file
+from .common import CliError, file_labels, in_range, library_index, load_space, project_file
 
 
-def _material(space: ControlSpace, name: str) -> tuple[str, np.ndarray]:
-    """(label, coefficients (K, 3)) of a library name or a .binary/.h5 file."""
+def _material(space: ControlSpace, name: str, where) -> tuple[str, np.ndarray]:
+    """(label, coefficients (K, 3)) of a library name or a .binary/.h5 file (``where``: the space's path)."""
     path = Path(name)
     if path.suffix.lower() in (".binary", ".h5"):
         return path.stem, project_file(space.basis, path)  # it refuses folders, FIFOs and missing files
-    return name, space.library_coefficients[library_index(space, name)]
+    return name, space.library_coefficients[library_index(space, name, where)]
 
 
 def cmd_similarity(args) -> int:
@@ -48,7 +48,9 @@ def cmd_similarity(args) -> int:
         return 0
     if not args.b:
         raise CliError("give two materials A B (library names or .binary/.h5 files), or --find-example")
-    (name_a, ca), (name_b, cb) = _material(space, args.a), _material(space, args.b)
+    (name_a, ca), (name_b, cb) = _material(space, args.a, args.space), _material(space, args.b, args.space)
+    if name_a == name_b and args.a != args.b:  # two files of one name (a/x.binary, b/x.binary): by their paths
+        name_a, name_b = file_labels([args.a, args.b])
     result = {"a": name_a, "b": name_b, "space": space.label, "scores": space.score_kind,
               **similarity.compare(space, ca, cb)}
     if args.json:

@@ -281,8 +281,9 @@ FORMAT_VERSION = 1
 #: it (sliders' [0, 1] scale): within a twentieth, where the eye barely tells the values apart.
 REACH_HINT = 0.05
 #: How far outside the hull of real materials (L / 100) a start must lie for a missed target's status to say
-#: so: the projections of 90% of the MERL materials into the built-in space lie within 0.18 of its hull.
-OUTSIDE_NOTE = 0.05
+#: so: beyond where the projections of 90% of the MERL materials into the built-in space lie (0.18), so
+#: that the note marks a start out of the ordinary, not every file of one's own.
+OUTSIDE_NOTE = 0.2
 #: Per-component Lab of any real material lies within a few hundred of 0; a stored value beyond this is damage.
 LAB_LIMIT = 1e4
 
@@ -521,8 +522,8 @@ class EditState:
     def outside_note(self) -> str:
         """"; the start lies ... outside the real materials ..." when it lies beyond :data:`OUTSIDE_NOTE`, else ""."""
         outside = self.start_outside()
-        return (f"; the start lies {outside:.2f} (L / 100) outside the space's real materials, where its attributes "
-                "are extrapolated" if outside > OUTSIDE_NOTE else "")
+        return (f"; the start lies at least {outside:.2f} (L / 100) outside the space's real materials, where its "
+                "attributes are extrapolated" if outside > OUTSIDE_NOTE else "")
 
     def reaching_material(self, within: float = REACH_HINT) -> str | None:
         """The library material nearest the start (Euclidean, in control-space coordinates) whose attributes

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import shutil
 import stat
 import sys
@@ -316,7 +317,8 @@ def _damaged_message(damaged: Mapping[str, list[str]], root: Path, *, from_env: 
     n = sum(len(p) for p in damaged.values())
     more = f" (and {n - 1} more)" if n > 1 else ""
     which = next(iter(damaged)) if len(damaged) == 1 else "all"
-    fix = f"{FETCH_COMMAND} --dataset {which}" + (f" --dest {root}" if from_env or root != default_cache_dir() else "")
+    fix = f"{FETCH_COMMAND} --dataset {which}" + (f" --dest {shlex.quote(str(root))}"
+                                                   if from_env or root != default_cache_dir() else "")
     where = f"{ENV_VAR}={root}" if from_env else str(root)
     return (f"Upstream data in {where} is damaged: {first[0]}{more}; the file was truncated or altered since it "
             f"was verified. Replace it with a verified copy: {fix}")
@@ -335,10 +337,10 @@ def _not_found_message(missing: Mapping[str, list[str]], root: Path, manifest: M
     which = next(iter(missing)) if len(missing) == 1 else "all"
     if from_env:
         lines.append(f"{ENV_VAR} is set, so no other place is searched. Either put the data there:")
-        lines.append(f"  {FETCH_COMMAND} --dataset {which} --dest {root}")
+        lines.append(f"  {FETCH_COMMAND} --dataset {which} --dest {shlex.quote(str(root))}")
         lines.append(f"or unset {ENV_VAR} to use the per-user cache ({default_cache_dir()}).")
     else:
-        dest = "" if root == default_cache_dir() else f" --dest {root}"
+        dest = "" if root == default_cache_dir() else f" --dest {shlex.quote(str(root))}"
         lines.append("Download it (checksums are verified) with:")
         lines.append(f"  {FETCH_COMMAND} --dataset {which}{dest}")
         lines.append(f"or set {ENV_VAR} to a folder that contains {', '.join(n + '/' for n in missing)}.")
@@ -358,7 +360,8 @@ def verify(data_root: str | os.PathLike, dataset: str, *, manifest=None) -> list
     entry = _dataset(_manifest(manifest), dataset)
     folder = Upstream(data_root).dataset_dir(dataset)
     if not folder.is_dir():
-        dest = "" if Path(data_root).expanduser().resolve() == default_cache_dir().resolve() else f" --dest {data_root}"
+        dest = ("" if Path(data_root).expanduser().resolve() == default_cache_dir().resolve()
+                else f" --dest {shlex.quote(str(data_root))}")
         return [f"{folder}: no such folder; download it with {FETCH_COMMAND} --dataset {dataset}{dest}"]
     problems = []
     for rel, f in sorted(entry["files"].items()):
