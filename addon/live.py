@@ -514,13 +514,21 @@ def wait_for_choice(material, loaded) -> bool:
 
 
 def bind_space(material, loaded, kind: str, path: str = "") -> None:
-    """Edit ``material`` in ``loaded``'s space from now on, starting again from its source (if in it).
+    """Edit ``material`` in ``loaded``'s space from now on, starting again from its source (if in it); an
+    edit made in that very space already (the same fingerprint) goes on untouched.
 
     A material that renders its own surface shader is left untouched until the user picks a start
     (:func:`wait_for_choice`); "Start from this material" (:mod:`.start`) is then offered first.
     """
     props = material.perceptual
     space = loaded.space
+    if props.source and props.space_fingerprint == loaded.fingerprint:
+        # The space the edit is made in already (its button pressed again, or the same file loaded): the
+        # edit goes on as it is. Starting again would replace an own or file start by a library material.
+        with writing():
+            props.space_kind = kind
+            props.space_path = path if kind == 'FILE' else ""
+        return
     with writing():
         mark_units(props)  # the colour controls can be set before a start is chosen
         props.space_kind = kind
@@ -545,7 +553,7 @@ def apply_preset(material, loaded, preset) -> None:
 
 
 def preset_from_state(material, loaded, name: str, description: str = ""):
-    """A :class:`core.edit.presets.Preset` of the material's edit: targets where the sliders left the start
+    """A :class:`core.edit.presets.Preset` of the material's edit: the sliders set, as its targets, from its start
     (a library material, or the material's own or file start, which then applies in this space only).
 
     Raises :class:`session.SpaceError` when the edit was made in another space: its Lab (and an own start,

@@ -201,6 +201,14 @@ def assign_to_material(material: bpy.types.Material, group: bpy.types.ShaderNode
     return node
 
 
+def previous_surface_node(material: bpy.types.Material) -> str | None:
+    """The name of the node whose output fed the Surface before the lookup group took its place (None when
+    nothing did, or the material was not assigned one): what :func:`revert_material` links again."""
+    raw = material.get(PREVIOUS_LINK_PROPERTY)
+    link = json.loads(raw).get("link") if raw is not None else None
+    return link.get("node") if isinstance(link, dict) else None
+
+
 def revert_material(material: bpy.types.Material) -> bool:
     """Undo :func:`assign_to_material`: remove the Group node and restore the remembered Surface link.
 

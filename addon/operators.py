@@ -22,7 +22,7 @@ from bpy.props import EnumProperty, StringProperty
 from bpy.types import Operator
 
 from ..core.edit import presets as core_presets
-from . import live, session, start, thumbnail
+from . import live, nodes, session, start, thumbnail
 from .prologue import MaterialOperator, material_operator
 from .properties import active_material
 from ..core.upstream.layout import DATASETS
@@ -32,8 +32,13 @@ SHIPPED_PRESETS = Path(__file__).resolve().parent.parent / "presets"
 
 
 def user_presets_dir() -> Path:
-    """The folder where the user's presets are saved."""
-    return session.user_dir("presets")
+    """The folder where the user's presets are saved; ``NotADirectoryError`` (an ``OSError``) when Blender
+    could not make it (a file of that name in the way): it then answers "", the current folder."""
+    folder = session.user_dir("presets")
+    if str(folder) in ("", ".") or not folder.is_dir():
+        raise NotADirectoryError(f"the extension's presets folder could not be made in {session.user_dir()} (a "
+                                 "file named 'presets' is in the way?); remove or rename that file")
+    return folder
 
 
 def preset_files() -> list[tuple[str, Path]]:
@@ -43,8 +48,12 @@ def preset_files() -> list[tuple[str, Path]]:
     opening a FIFO blocks until something writes to it, and the menu reads every file it lists.
     """
     out = []
-    for group, folder in (("Shipped", SHIPPED_PRESETS), ("Yours", user_presets_dir())):
-        if folder.is_dir():
+    try:
+        yours = user_presets_dir()
+    except OSError:
+        yours = None  # no folder of the user's: the menu lists the shipped ones (Save says why)
+    for group, folder in (("Shipped", SHIPPED_PRESETS), ("Yours", yours)):
+        if folder is not None and folder.is_dir():
             out.extend((group, p) for p in sorted(folder.glob("*.json")) if p.is_file())
     return out
 
@@ -368,6 +377,9 @@ class APPEARANCE_OT_reset(MaterialOperator, Operator):
 
     @material_operator(KeyError)  # a source missing from the library
     def execute(self, context, material, loaded):
+        if not material.perceptual.source:
+            self.report({'ERROR'}, "No start chosen yet: start from this material, a library material or a file")
+            return {'CANCELLED'}
         if not start.restart(material, loaded):  # a start from the material or a file, else the library
             live.start_from_library(material, loaded, material.perceptual.source)
         return {'FINISHED'}
@@ -401,9 +413,14 @@ class APPEARANCE_OT_revert(MaterialOperator, Operator):
 
     @material_operator(space=False)
     def execute(self, context, material, _loaded):
+        original = nodes.previous_surface_node(material)
         if not live.revert(material):
             self.report({'WARNING'}, "This material shows its original shading already")
             return {'CANCELLED'}
+        if original is not None and material.node_tree.nodes.get(original) is None:
+            self.report({'WARNING'}, f"The edit is removed, but the node that fed the Surface before it, "
+                        f"{original!r}, was deleted since: connect a shader to the Material Output's Surface")
+            return {'FINISHED'}
         self.report({'INFO'}, "Original shading restored")
         return {'FINISHED'}
 
@@ -470,7 +487,10 @@ class APPEARANCE_OT_load_preset(MaterialOperator, Operator):
     def invoke(self, context, event):
         if self.filepath:
             return self.execute(context)
-        self.filepath = str(user_presets_dir()) + os.sep
+        try:
+            self.filepath = str(user_presets_dir()) + os.sep
+        except OSError:
+            self.filepath = str(SHIPPED_PRESETS) + os.sep
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 

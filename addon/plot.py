@@ -262,6 +262,8 @@ def update(material, space) -> bool:
     if _previews is None:
         return False
     props = material.perceptual
+    if not props.source:  # waiting for its start: no edit, no point to draw
+        return False
     attribute = props.active_attribute
     if attribute not in space.attributes:
         attribute = space.attributes[0]

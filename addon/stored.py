@@ -198,9 +198,10 @@ def stored_state_problem(props) -> str | None:
     Read from the raw ID properties, before anything reads them through RNA: RNA reads an array of
     the wrong length or type as zeros (and Blender then drops it), which would restart the edit from
     Lab 0 and report "target reached". A missing array on an edited material is a problem too (that
-    is what a dropped one looks like afterwards). Only meaningful once a space is chosen.
+    is what a dropped one looks like afterwards). Only meaningful once a space and a start are chosen: a
+    material waiting for its start (no ``source``) has no edit stored yet.
     """
-    if props.space_kind == 'NONE':
+    if props.space_kind == 'NONE' or not props.source:
         return None
     for key, what in _STORED:
         size = _declared_size(props, key)

@@ -304,6 +304,23 @@ def _():
     return {"missing": sorted(set(missing)), "checked": checked, "hue_subtype": hue.subtype, "hue_range": [hue.hard_min, hue.hard_max]}
 
 
+@step("presets_folder_is_a_file")
+def _():
+    folder = session.user_dir("presets")
+    aside = folder.with_name("presets-aside")
+    shutil.move(str(folder), str(aside))
+    folder.write_text("not a folder\n")
+    try:
+        saved = execute("save_preset", name="Blocked", description="")
+        files = [p.name for _, p in operators.preset_files()]
+        calls = menu(mat)
+    finally:
+        folder.unlink()
+        shutil.move(str(aside), str(folder))
+    return {"saved": saved, "files": files, "menu_calls": len(calls),
+            "in_cwd": os.path.exists(os.path.join(os.getcwd(), "blocked.json"))}
+
+
 # Last: it opens a file, which replaces every material the steps above use.
 @step("old_hue_units")
 def _():
@@ -393,6 +410,15 @@ def test_a_fifo_or_folder_in_the_presets_folder_is_skipped_by_the_menu(guards):
     assert "fifo.json" not in f["files"] and "folder.json" not in f["files"]
     # Reading the FIFO would block forever (the test would time out); a bound of seconds says it did not.
     assert f["menu_seconds"] < 10
+
+
+def test_a_presets_folder_that_cannot_be_made_is_one_error_and_nothing_lands_elsewhere(guards):
+    f = steps(guards, "presets_folder_is_a_file")
+    # Blender answered "" for the folder, and the preset was once saved into the current folder.
+    assert f["saved"]["returned"] == ["CANCELLED"] and not f["in_cwd"]
+    assert f["saved"]["reports"][0][0] == "ERROR" and "presets folder could not be made" in f["saved"]["reports"][0][1]
+    assert f["files"] and all(not name.startswith("blocked") for name in f["files"])  # the shipped ones still list
+    assert f["menu_calls"] > 0
 
 
 @pytest.mark.parametrize("case", ("load_fifo", "load_folder"))

@@ -1,6 +1,7 @@
 """EditState (core.edit.state): one owner of a material's edit, on the small synthetic control space."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -39,9 +40,9 @@ def test_a_slider_gives_the_solve_from_the_start(space):
     expected = edit(space, _start(space), {"metallic": 0.7})
     np.testing.assert_array_equal(state.lab, expected.lab)
     assert outcome.after == expected.after and state.reached == expected.reached
-    assert state.sliders == {a: min(max(v, 0.0), 1.0) for a, v in expected.after.items()}
-    # A slider set stays a target at the value it shows.
-    assert state.targets == {"metallic": state.sliders["metallic"]}
+    # The slider set shows, and stays a target at, the value it was set to; the others follow the solve.
+    assert state.targets == {"metallic": 0.7}
+    assert state.sliders == {**{a: min(max(v, 0.0), 1.0) for a, v in expected.after.items()}, "metallic": 0.7}
 
 
 def test_one_slider_value_gives_one_state_whatever_the_path(space):
@@ -58,12 +59,27 @@ def test_sliders_set_stay_targets(space):
     state = EditState.from_library(space, "m03")
     state.set_attribute("glossy", 0.3)
     state.set_attribute("matte", 0.6)
-    assert set(state.targets) == {"glossy", "matte"}
-    # Solved together from the start: glossy at the value its slider showed after the first solve.
-    first = edit(space, _start(space), {"glossy": 0.3})
-    glossy = min(max(first.after["glossy"], 0.0), 1.0)
-    together = edit(space, _start(space), {"glossy": glossy, "matte": 0.6})
+    assert state.targets == {"glossy": 0.3, "matte": 0.6}
+    # Solved together from the start, each at the value it was set to.
+    together = edit(space, _start(space), {"glossy": 0.3, "matte": 0.6})
     np.testing.assert_array_equal(state.lab, together.lab)
+
+
+def test_a_missed_target_leaves_the_other_sliders_where_they_were_set(space):
+    # glossy 0.9 is reached from m03; matte 0.9 beside it is not, and the compromise moves glossy (0.57).
+    state = EditState.from_library(space, "m03")
+    state.set_attribute("glossy", 0.9)
+    assert state.reached
+    state.set_attribute("matte", 0.9)
+    assert not state.reached and state.attributes(coloured=False)["glossy"] < 0.8
+    assert state.targets == {"glossy": 0.9, "matte": 0.9} and state.sliders["glossy"] == 0.9
+    assert re.search(r"glossy 0\.[0-7]\d \(target 0\.90\)", state.status())  # the status gives what was reached
+    # Releasing matte brings glossy's own state back: once, glossy's target had become the 0.57 reached.
+    state.release("matte")
+    alone = EditState.from_library(space, "m03")
+    alone.set_attribute("glossy", 0.9)
+    np.testing.assert_array_equal(state.lab, alone.lab)
+    assert state.reached and state.targets == {"glossy": 0.9}
 
 
 def test_a_released_slider_follows_the_solve_again(space):

@@ -101,6 +101,20 @@ def _():
             "panel": bh.draw_panel(bpy.types.APPEARANCE_PT_main, bpy.context)}
 
 
+@step("waiting")
+def _():
+    # Bound to a space, no start chosen yet: a slider moved meanwhile, and Reset.
+    red.perceptual.glossy = min(1.0, red.perceptual.glossy + 0.1)
+    live.flush()
+    moved = state(red)
+    try:
+        bpy.ops.appearance.reset()
+        reset = "FINISHED"
+    except RuntimeError as exc:  # an operator's ERROR report, in background mode
+        reset = str(exc)
+    return {"moved": moved, "reset": reset, "tree_unchanged": tree(red) == original}
+
+
 @step("start")
 def _():
     returned = bpy.ops.appearance.start_from_material()
@@ -118,6 +132,14 @@ def _():
     p.glossy = min(1.0, p.glossy + 0.2)
     live.flush()
     return {"before": before, "after": state(red)}
+
+
+@step("same_space_again")
+def _():
+    # The space the edit is made in, loaded again (as pressing its button again): the own start stays.
+    before = state(red)
+    returned = bpy.ops.appearance.load_space(filepath=space_path)
+    return {"returned": sorted(returned), "before": before, "after": state(red)}
 
 
 @step("own_preset")
@@ -213,6 +235,20 @@ def _():
             "black_file": black, "after_black": after_black, "not_principled": not_principled}
 
 
+@step("revert_after_deleting_the_shader")
+def _():
+    import types
+    blue, blue_bsdf = make("My Blue")
+    activate(blue)
+    bpy.ops.appearance.load_space(filepath=space_path)
+    bpy.ops.appearance.start_from_material()
+    blue.node_tree.nodes.remove(blue_bsdf)  # the artist deletes their own shader while the edit shows
+    reports = []
+    stand_in = types.SimpleNamespace(report=lambda kind, message: reports.append([sorted(kind)[0], message]))
+    returned = bpy.types.APPEARANCE_OT_revert.execute(stand_in, bpy.context)
+    return {"returned": sorted(returned), "reports": reports, "surface_from": surface_from(blue)}
+
+
 bh.emit(result)
 '''
 
@@ -246,6 +282,13 @@ def test_choosing_a_space_changes_nothing_and_offers_this_material_first(run):
     assert {"appearance.start_from_material", "appearance.choose_source", "appearance.start_from_file"} <= set(ops)
 
 
+def test_waiting_for_a_start_a_slider_or_reset_says_so_and_changes_nothing(run):
+    w = steps(run, "waiting")
+    # The missing stored Lab of a material with no edit yet was once reported as damage.
+    assert "Choose a start" in w["moved"]["status"] and "stored" not in w["moved"]["status"]
+    assert "No start chosen yet" in w["reset"] and w["tree_unchanged"] and w["moved"]["source"] == ""
+
+
 def test_start_from_this_material_reports_the_match_and_what_it_used(run):
     s = steps(run, "start")
     assert s["returned"] == ["FINISHED"]
@@ -261,6 +304,13 @@ def test_a_slider_moves_the_material_from_its_own_start(run):
     s = steps(run, "slider")
     assert s["before"]["lab"] == steps(run, "start")["state"]["lab"]  # the edit began at the user's material
     assert s["after"]["lab"] != s["before"]["lab"]
+
+
+def test_choosing_the_space_the_edit_is_in_again_keeps_the_own_start(run):
+    s = steps(run, "same_space_again")
+    assert s["returned"] == ["FINISHED"]
+    # It once started again from the library's first material, losing the start from the material.
+    assert s["after"] == s["before"] and s["after"]["source"] == "My Red (its Principled BSDF)"
 
 
 def test_an_edit_of_an_own_start_saves_as_a_preset_that_brings_it_back(run):
@@ -288,6 +338,13 @@ def test_reset_returns_to_the_material_and_revert_restores_the_tree_exactly(run)
     v = steps(run, "revert")
     assert v["returned"] == ["FINISHED"] and v["tree_identical"]
     assert v["state"]["surface_from"] == "Principled BSDF"
+
+
+def test_revert_says_when_the_shader_it_would_restore_was_deleted(run):
+    r = steps(run, "revert_after_deleting_the_shader")
+    # It once said "Original shading restored" and left the material black.
+    assert r["returned"] == ["FINISHED"] and r["surface_from"] is None
+    assert r["reports"][0][0] == "WARNING" and "was deleted since" in r["reports"][0][1]
 
 
 def test_texture_and_link_inputs_say_what_was_used(run):

@@ -292,15 +292,18 @@ def state_of(space: ControlSpace, preset: Preset) -> EditState:
         lab[:, 0] = np.asarray(stored["lab"], dtype=np.float64)[:, 0]
     state.lab = lab
     state.sliders = {name: min(max(value, 0.0), 1.0) for name, value in state.attributes(coloured=False).items()}
-    state.targets = {name: state.sliders[name] for name in preset.recipe.targets if name in state.sliders}
+    # As EditState.set_attributes leaves them: the sliders set at the values asked for, the others where
+    # the result puts them.
+    state.targets = {name: float(v) for name, v in preset.recipe.targets.items() if name in state.sliders}
+    state.sliders.update(state.targets)
     state.reached, state.at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
     return state
 
 
 def from_state(state: EditState, name: str, description: str = "", fingerprint: str | None = None) -> Preset:
-    """A :class:`Preset` of an edit: targets where the sliders left the start, and the result.
+    """A :class:`Preset` of an edit: the sliders set (its targets, at the values asked for), and the result.
 
-    A slider counts as a target when it shows more than 0.001 away from the start's value. An edit
+    The sliders that followed the solve are not targets: applied again, the recipe lets them follow it. An edit
     whose source is not a library material (an artist's own material, a file) records its start, so the
     preset applies in this space only (see the module docstring). ``fingerprint``: the space's, when the
     caller has it already.
@@ -310,8 +313,7 @@ def from_state(state: EditState, name: str, description: str = "", fingerprint: 
     own = None
     if state.source not in space.library_names:
         own = {"lab": state.start.tolist(), "space_fingerprint": fingerprint, "space_label": space.label}
-    start = state.start_attributes()
-    targets = {a: state.sliders[a] for a in space.attributes if abs(state.sliders[a] - start[a]) > 1e-3}
+    targets = dict(state.targets)
     lab = state.apply()
     result = {
         "space_fingerprint": fingerprint,
@@ -319,7 +321,7 @@ def from_state(state: EditState, name: str, description: str = "", fingerprint: 
         "lab": lab.tolist(),
         "base_lab": state.lab.tolist(),
         "coordinates": coordinates(lab).tolist(),
-        "attributes": {a: state.sliders[a] for a in space.attributes},
+        "attributes": {a: min(max(v, 0.0), 1.0) for a, v in state.attributes(coloured=False).items()},
         "reached": bool(state.reached),
         "at_boundary": bool(state.at_boundary),
     }

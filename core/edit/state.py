@@ -347,7 +347,7 @@ def _colour(hue_shift_deg, saturation, lightness) -> tuple[float, float, float]:
 
 
 def _sliders(values: Mapping[str, float]) -> dict[str, float]:
-    """What the sliders show for attribute values: each clipped to the sliders' [0, 1]."""
+    """What the sliders not set show for attribute values: each clipped to the sliders' [0, 1]."""
     return {name: min(max(float(value), 0.0), 1.0) for name, value in values.items()}
 
 
@@ -361,13 +361,14 @@ class EditState:
 
     The state, on the sliders' [0, 1] scale:
 
-    - ``targets``: the sliders set since the start, each at the value it shows. A slider set stays a
-      target until it is released (:meth:`release`) or the edit starts again, so the state for given
-      slider values does not depend on the order they were set in (:func:`slider_targets`), and every
-      solve runs from ``start``, never
-      from the last state (chaining solves drifted 0.515 in coordinates over 100 cycles of one
-      slider on the built-in space).
-    - ``sliders``: what every slider shows: the attributes of ``lab``, clipped to [0, 1].
+    - ``targets``: the sliders set since the start, each at the value it was set to, reached or not. A
+      slider set stays a target until it is released (:meth:`release`) or the edit starts again, so the
+      state for given slider values does not depend on the order they were set in
+      (:func:`slider_targets`) or on the targets missed on the way, and every solve runs from
+      ``start``, never from the last state (chaining solves drifted 0.515 in coordinates over 100
+      cycles of one slider on the built-in space).
+    - ``sliders``: what every slider shows: a slider set, its target; the others, the attributes of
+      ``lab``, clipped to [0, 1]. Where a target was missed, :meth:`status` gives the value reached.
     - ``lab`` (K, 3): the material after the attribute solve, before the colour controls.
     - ``hue_shift_deg`` (degrees), ``saturation`` and ``lightness`` (factors): the colour controls of
       :func:`colour_adjusted`, applied after the solve by :meth:`apply`. They have this one meaning
@@ -428,8 +429,12 @@ class EditState:
         targets = slider_targets(self.targets, moved)
         outcome = edit(self.space, self.start, targets, self.hold or None, slide=self.slide)
         self.lab = outcome.lab  # no colour controls were passed: the solve's result itself
-        self.sliders = _sliders(outcome.after)
-        self.targets = {name: self.sliders[name] for name in targets}
+        # The sliders set keep the values asked for, reached or not, and stay the targets of later solves:
+        # the state is a function of the values set, whatever the path to them. (When a missed target
+        # became the value reached, the other sliders' targets moved with it: releasing the slider that
+        # stopped them did not bring them back.) The sliders not set follow the solve.
+        self.targets = dict(targets)
+        self.sliders = {**_sliders(outcome.after), **self.targets}
         self.reached, self.at_boundary = outcome.reached, outcome.at_boundary
         self.solved_, self.requested_ = outcome, targets
         return outcome
