@@ -101,6 +101,11 @@ def preset_info(path: Path) -> PresetInfo:
                 start_space = start.get("space_fingerprint") if isinstance(start, dict) else None
                 if not isinstance(start_space, str) or not start_space:
                     start_space, error = "", error or "its 'start' is damaged (see presets/README.md)"
+            if error is None:
+                try:  # every field checked as loading it checks them, so the menu greys out what loading refuses
+                    core_presets.parse(data, path.name)
+                except core_presets.PresetError as exc:
+                    error = str(exc)
             info = PresetInfo(name if isinstance(name, str) and name else path.stem,
                               space if space in _SPACE_WORDS else "?", source if isinstance(source, str) else "",
                               error, start_space)
@@ -468,8 +473,10 @@ class APPEARANCE_OT_save_preset(MaterialOperator, Operator):
             return {'CANCELLED'}
         preset = live.preset_from_state(material, loaded, self.name.strip(), self.description)
         path = user_presets_dir() / f"{_slug(self.name)}.json"
+        replaced = path.is_file()
         core_presets.save(path, preset)
-        self.report({'INFO'}, f"Saved preset to {path}")
+        self.report({'WARNING'} if replaced else {'INFO'},
+                    f"Saved preset to {path}" + (", replacing the preset saved there before" if replaced else ""))
         return {'FINISHED'}
 
 

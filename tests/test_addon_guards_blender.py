@@ -113,7 +113,10 @@ def _():
         {**own, "name": "Own Elsewhere", "start": {"lab": mine["result"]["lab"], "space_fingerprint": "another"}}))
     (folder / "own-damaged.json").write_text(json.dumps(
         {**own, "name": "Own Damaged", "start": {"lab": mine["result"]["lab"], "space_fingerprint": None}}))
-    return {"menu": menu(mat)}
+    (folder / "bad-values.json").write_text(json.dumps(  # valid JSON, a value loading refuses
+        {**mine, "name": "Bad Values", "recipe": {**mine["recipe"], "targets": {"glossy": 7}}}))
+    again = execute("save_preset", name="Mine", description="test")  # the same name: replaces mine.json
+    return {"menu": menu(mat), "saved_again": again}
 
 
 @step("plot_far_and_nan")
@@ -439,6 +442,11 @@ def test_presets_menu_offers_only_presets_that_fit_the_space(guards):
     assert "For Humans (human-rated): for a human-rated space" in greyed
     assert "Own Elsewhere (predicted): made from an own start in another space" in greyed
     assert "Own Damaged (predicted): its 'start' is damaged (see presets/README.md)" in greyed
+    # Listed as enabled once, though loading it refuses the value.
+    assert any(t.startswith("Bad Values (predicted): ") and "recipe.targets.glossy" in t for t in greyed), greyed
+    again = steps(guards, "menu_fit")["saved_again"]
+    assert again["returned"] == ["FINISHED"] and again["reports"][0][0] == "WARNING"
+    assert "replacing the preset saved there before" in again["reports"][0][1]
     # The shipped presets start from materials of the built-in library, which this library lacks.
     # The shipped presets: 6 start from materials of the built-in library, which this library lacks;
     # 4 are for the human-rated space.

@@ -778,7 +778,10 @@ def test_slider_labels_come_from_the_paper_vocabulary(ui):
 def test_presets_menu_lists_shipped_and_user_presets(ui):
     calls = steps(ui, "draw_edited")["menu"]
     assert {"Shipped", "Yours"} <= set(labels(calls))
-    assert operators(calls).count("appearance.load_preset") >= 3
+    # The user's good preset and From File...; the corrupt one and the one with a value loading refuses
+    # (glossy 7: once listed as enabled) are greyed out, with the reason.
+    assert operators(calls).count("appearance.load_preset") >= 2
+    assert any("recipe.targets.glossy" in text for text in labels(calls)), labels(calls)
 
 
 def test_reopening_the_blend_restores_sliders_lab_and_pixels(ui):
