@@ -529,14 +529,29 @@ def bind_space(material, loaded, kind: str, path: str = "") -> None:
             props.space_kind = kind
             props.space_path = path if kind == 'FILE' else ""
         return
+    # A start from the material itself or a file, made in another space: its coordinates mean nothing in
+    # this one, and a library material in its place would throw the artist's start away. The artist's own
+    # shading comes back, and the panel asks for a start (Start from This Material first).
+    elsewhere = props.source and props.source not in space.library_names and _is_own_start(material)
     with writing():
         mark_units(props)  # the colour controls can be set before a start is chosen
         props.space_kind = kind
         props.space_path = path if kind == 'FILE' else ""
+    if elsewhere and nodes.previous_surface_node(material) is not None:
+        revert(material)
     if wait_for_choice(material, loaded):  # the material has its own shader: keep it until asked
         return
     source = props.source if props.source in space.library_names else space.library_names[0]
     start_from_library(material, loaded, source)
+
+
+def _is_own_start(material) -> bool:
+    """Whether the material's source is a start from its own shader or a file (recorded), whatever the space."""
+    try:
+        record = json.loads(material.get(START_PROPERTY) or "null")
+    except (TypeError, ValueError):
+        return False
+    return isinstance(record, dict) and record.get("source") == material.perceptual.source
 
 
 def apply_preset(material, loaded, preset) -> None:

@@ -249,15 +249,29 @@ def _():
     return {"returned": sorted(returned), "reports": reports, "surface_from": surface_from(blue)}
 
 
+@step("another_space_after_an_own_start")
+def _():
+    green, green_bsdf = make("My Green")
+    green_bsdf.inputs["Base Color"].default_value = (0.05, 0.5, 0.1, 1.0)
+    activate(green)
+    bpy.ops.appearance.load_space(filepath=space_path)
+    untouched = tree(green)
+    bpy.ops.appearance.start_from_material()
+    started = state(green)
+    bpy.ops.appearance.load_space(filepath=root + "/other-space.npz")  # another space: the start means nothing there
+    return {"started": started, "after": state(green), "tree_restored": tree(green) == untouched}
+
+
 bh.emit(result)
 '''
 
 
 @pytest.fixture(scope="module")
-def run(extension_zip, synthetic_space, tmp_path_factory):
+def run(extension_zip, synthetic_space, custom_space, tmp_path_factory):
     root = tmp_path_factory.mktemp("bpy_start")
     space = root / "synthetic-space.npz"
     synthetic_space.save(space)
+    custom_space.save(root / "other-space.npz")  # another study's space on the same library: another fingerprint
     write_binary(root / "black.binary", np.zeros((90, 90, 180, 3)))
     result = blender_helpers.run_bpy_script(SCRIPT, root, str(extension_zip), str(space), str(root), timeout=300)
     if "setup" in result["errors"]:
@@ -345,6 +359,14 @@ def test_revert_says_when_the_shader_it_would_restore_was_deleted(run):
     # It once said "Original shading restored" and left the material black.
     assert r["returned"] == ["FINISHED"] and r["surface_from"] is None
     assert r["reports"][0][0] == "WARNING" and "was deleted since" in r["reports"][0][1]
+
+
+def test_another_space_after_an_own_start_brings_the_artists_shading_back_and_asks_for_a_start(run):
+    a = steps(run, "another_space_after_an_own_start")
+    assert a["started"]["source"] == "My Green (its Principled BSDF)" and a["started"]["applied"]
+    # It once put the other space's first library material in the own start's place.
+    assert a["after"]["source"] == "" and "Choose a start" in a["after"]["status"]
+    assert not a["after"]["applied"] and a["after"]["surface_from"] == "Principled BSDF" and a["tree_restored"]
 
 
 def test_texture_and_link_inputs_say_what_was_used(run):
