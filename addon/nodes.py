@@ -179,9 +179,13 @@ def assign_to_material(material: bpy.types.Material, group: bpy.types.ShaderNode
     the material's custom property :data:`PREVIOUS_LINK_PROPERTY` so :func:`revert_material` can restore
     it. Assigning again reuses the Group node and keeps the first remembered link. Returns the node.
     """
-    if material.node_tree is None:  # Blender 4.x materials without nodes; 5.0 always has a tree
+    # What this adds to the material, so that revert_material takes it away again: the node tree of a
+    # Blender 4.x material without nodes (5.0 always has one), and a Material Output where none was.
+    enabled_nodes = material.node_tree is None
+    if enabled_nodes:
         material.use_nodes = True
     tree = material.node_tree
+    had_output = any(n.bl_idname == "ShaderNodeOutputMaterial" for n in tree.nodes)
     output, surface = _surface_input(material)
     node = tree.nodes.get(NODE_NAME)
     if node is None or node.bl_idname != "ShaderNodeGroup":
@@ -190,7 +194,9 @@ def assign_to_material(material: bpy.types.Material, group: bpy.types.ShaderNode
             if surface.is_linked:
                 link = surface.links[0]
                 previous = {"node": link.from_node.name, "socket": link.from_socket.identifier}
-            material[PREVIOUS_LINK_PROPERTY] = json.dumps({"output": output.name, "link": previous})
+            material[PREVIOUS_LINK_PROPERTY] = json.dumps({"output": output.name, "link": previous,
+                                                           "added_output": not had_output,
+                                                           "enabled_nodes": enabled_nodes})
         node = tree.nodes.new("ShaderNodeGroup")
         node.name = NODE_NAME
         node.label = group.name
@@ -210,7 +216,8 @@ def previous_surface_node(material: bpy.types.Material) -> str | None:
 
 
 def revert_material(material: bpy.types.Material) -> bool:
-    """Undo :func:`assign_to_material`: remove the Group node and restore the remembered Surface link.
+    """Undo :func:`assign_to_material`: remove the Group node and restore the remembered Surface link (and
+    take away the Material Output or the node tree it added, when nothing of the artist's was there).
 
     Returns False (and changes nothing) when the material was not assigned a lookup group.
     """
@@ -233,6 +240,10 @@ def revert_material(material: bpy.types.Material) -> bool:
         )
         if socket is not None:
             tree.links.new(socket, output.inputs["Surface"])
+    if record.get("added_output") and not any(s.is_linked for s in output.inputs):
+        tree.nodes.remove(output)  # added for the edit, and nothing of the artist's feeds it
+    if record.get("enabled_nodes"):
+        material.use_nodes = False
     del material[PREVIOUS_LINK_PROPERTY]
     return True
 

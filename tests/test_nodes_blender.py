@@ -145,6 +145,23 @@ try:
     }
     nodes.assign_to_material(material, group)
 
+    step = "assign_without_output"
+    bare = bpy.data.materials.new("PM Bare")
+    if bare.node_tree is None:
+        bare.use_nodes = True
+    for n in [n for n in bare.node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"]:
+        bare.node_tree.nodes.remove(n)
+    before = sorted(n.name for n in bare.node_tree.nodes)
+    nodes.assign_to_material(bare, group)
+    added = json.loads(bare[nodes.PREVIOUS_LINK_PROPERTY])["added_output"]
+    nodes.revert_material(bare)
+    plain = bpy.data.materials.new("PM Plain")
+    had_tree = plain.node_tree is not None  # Blender 4.5: no tree until asked for one
+    nodes.assign_to_material(plain, group)
+    nodes.revert_material(plain)
+    result["without_output"] = {"added": added, "before": before, "after": sorted(n.name for n in bare.node_tree.nodes),
+                                "had_tree": had_tree, "uses_nodes_after": None if had_tree else plain.use_nodes}
+
     step = "scene"
     scene = bpy.context.scene
     for obj in list(scene.objects):
@@ -280,6 +297,13 @@ def test_assign_keeps_the_users_nodes_and_revert_restores_them(run):
     after = run["after_revert"]
     assert after["surface_from"] == "Principled BSDF" and "PM Lookup BRDF" not in after["node_names"]
     assert not after["has_record"] and after["revert_again"] is False
+
+
+def test_revert_takes_away_the_output_and_the_node_tree_it_added(run):
+    w = run["without_output"]
+    # A Material Output added for the edit was once left behind; so was the node tree of a 4.x material.
+    assert w["added"] is True and w["after"] == w["before"]
+    assert w["had_tree"] or w["uses_nodes_after"] is False
 
 
 def test_group_and_packed_image_survive_save_and_reopen(run):
