@@ -498,13 +498,17 @@ def surface_shader(material):
 
 
 def wait_for_choice(material, loaded) -> bool:
-    """Called when a space is chosen: if the material renders its own shader, change nothing and say so.
+    """Called when a space is chosen: if the material renders its own shader (or has a Principled BSDF to
+    start from, even one that feeds no output), change nothing and say so.
 
     Returns True when it waits (the caller then starts nothing); False when the material shows the edit
-    already or has no surface shader, where starting from a library material changes nothing of the user's.
+    already or has nothing of its own to start from, where a library start changes nothing of the user's.
     """
     props = material.perceptual
-    if props.applied or surface_shader(material) is None:
+    tree = material.node_tree
+    # A Principled BSDF that feeds no output yet is still the artist's material to start from.
+    principled = tree is not None and any(n.bl_idname == "ShaderNodeBsdfPrincipled" for n in tree.nodes)
+    if props.applied or (surface_shader(material) is None and not principled):
         return False
     with writing():
         props.source = ""

@@ -249,6 +249,20 @@ def _():
     return {"returned": sorted(returned), "reports": reports, "surface_from": surface_from(blue)}
 
 
+@step("principled_without_output")
+def _():
+    loose, _ = make("My Loose")  # a Principled BSDF that feeds no Material Output
+    for n in [n for n in loose.node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"]:
+        loose.node_tree.nodes.remove(n)
+    activate(loose)
+    untouched = tree(loose)
+    bpy.ops.appearance.load_space(filepath=space_path)
+    waiting = {"source": loose.perceptual.source, "status": loose.perceptual.status,
+               "tree_unchanged": tree(loose) == untouched}
+    returned = bpy.ops.appearance.start_from_material()
+    return {"waiting": waiting, "returned": sorted(returned), "source": loose.perceptual.source}
+
+
 @step("another_space_after_an_own_start")
 def _():
     green, green_bsdf = make("My Green")
@@ -367,6 +381,13 @@ def test_another_space_after_an_own_start_brings_the_artists_shading_back_and_as
     # It once put the other space's first library material in the own start's place.
     assert a["after"]["source"] == "" and "Choose a start" in a["after"]["status"]
     assert not a["after"]["applied"] and a["after"]["surface_from"] == "Principled BSDF" and a["tree_restored"]
+
+
+def test_a_principled_bsdf_without_an_output_is_offered_as_the_start(run):
+    p = steps(run, "principled_without_output")
+    # Choosing a space once started from the library's first material at once.
+    assert p["waiting"]["source"] == "" and "Choose a start" in p["waiting"]["status"] and p["waiting"]["tree_unchanged"]
+    assert p["returned"] == ["FINISHED"] and p["source"] == "My Loose (its Principled BSDF)"
 
 
 def test_texture_and_link_inputs_say_what_was_used(run):
