@@ -386,7 +386,8 @@ def test_another_space_after_an_own_start_brings_the_artists_shading_back_and_as
 def test_a_principled_bsdf_without_an_output_is_offered_as_the_start(run):
     p = steps(run, "principled_without_output")
     # Choosing a space once started from the library's first material at once.
-    assert p["waiting"]["source"] == "" and "Choose a start" in p["waiting"]["status"] and p["waiting"]["tree_unchanged"]
+    waiting = p["waiting"]
+    assert waiting["source"] == "" and "Choose a start" in waiting["status"] and waiting["tree_unchanged"]
     assert p["returned"] == ["FINISHED"] and p["source"] == "My Loose (its Principled BSDF)"
 
 
