@@ -425,17 +425,20 @@ def remember_start(material, record: dict) -> None:
     material[START_PROPERTY] = json.dumps(record)
 
 
-def recorded_start(material, loaded) -> dict | None:
-    """The start recorded for the material's current source in ``loaded``'s space, or None."""
+def _own_start(material) -> dict | None:
+    """The own or file start recorded for the material's current source, in whichever space, or None."""
     raw = material.get(START_PROPERTY)
     try:
         record = json.loads(raw) if isinstance(raw, str) else None
     except ValueError:
         return None
-    if not isinstance(record, dict) or record.get("source") != material.perceptual.source or \
-            record.get("space_fingerprint") != loaded.fingerprint:
-        return None
-    return record
+    return record if isinstance(record, dict) and record.get("source") == material.perceptual.source else None
+
+
+def recorded_start(material, loaded) -> dict | None:
+    """The start recorded for the material's current source in ``loaded``'s space, or None."""
+    record = _own_start(material)
+    return record if record is not None and record.get("space_fingerprint") == loaded.fingerprint else None
 
 
 def start_lab(material, loaded) -> np.ndarray:
@@ -536,7 +539,7 @@ def bind_space(material, loaded, kind: str, path: str = "") -> None:
     # A start from the material itself or a file, made in another space: its coordinates mean nothing in
     # this one, and a library material in its place would throw the artist's start away. The artist's own
     # shading comes back, and the panel asks for a start (Start from This Material first).
-    elsewhere = props.source and props.source not in space.library_names and _is_own_start(material)
+    elsewhere = props.source and props.source not in space.library_names and _own_start(material) is not None
     with writing():
         mark_units(props)  # the colour controls can be set before a start is chosen
         props.space_kind = kind
@@ -548,14 +551,6 @@ def bind_space(material, loaded, kind: str, path: str = "") -> None:
     source = props.source if props.source in space.library_names else space.library_names[0]
     start_from_library(material, loaded, source)
 
-
-def _is_own_start(material) -> bool:
-    """Whether the material's source is a start from its own shader or a file (recorded), whatever the space."""
-    try:
-        record = json.loads(material.get(START_PROPERTY) or "null")
-    except (TypeError, ValueError):
-        return False
-    return isinstance(record, dict) and record.get("source") == material.perceptual.source
 
 
 def apply_preset(material, loaded, preset) -> None:

@@ -32,7 +32,7 @@ from .. import limits
 from ..artifact import read_json_file, write_text_atomic
 from ..errors import CoreError
 from ..space.control import ControlSpace, coordinates
-from .state import LAB_LIMIT, EditOutcome, EditState, colour_adjusted
+from .state import LAB_LIMIT, EditOutcome, EditState, colour_adjusted, shown_sliders
 
 KIND = "perceptual-preset"
 #: Version 2 adds ``start`` (an edit's own start, see the module docstring); version 1 is what a library
@@ -291,11 +291,10 @@ def state_of(space: ControlSpace, preset: Preset) -> EditState:
         lab = state.start.copy()
         lab[:, 0] = np.asarray(stored["lab"], dtype=np.float64)[:, 0]
     state.lab = lab
-    state.sliders = {name: min(max(value, 0.0), 1.0) for name, value in state.attributes(coloured=False).items()}
     # As EditState.set_attributes leaves them: the sliders set at the values asked for, the others where
     # the result puts them.
-    state.targets = {name: float(v) for name, v in preset.recipe.targets.items() if name in state.sliders}
-    state.sliders.update(state.targets)
+    state.targets = {name: float(v) for name, v in preset.recipe.targets.items() if name in space.attributes}
+    state.sliders = shown_sliders(state.attributes(coloured=False), state.targets)
     state.reached, state.at_boundary = bool(stored.get("reached", True)), bool(stored.get("at_boundary", False))
     return state
 
@@ -321,7 +320,7 @@ def from_state(state: EditState, name: str, description: str = "", fingerprint: 
         "lab": lab.tolist(),
         "base_lab": state.lab.tolist(),
         "coordinates": coordinates(lab).tolist(),
-        "attributes": {a: min(max(v, 0.0), 1.0) for a, v in state.attributes(coloured=False).items()},
+        "attributes": shown_sliders(state.attributes(coloured=False)),
         "reached": bool(state.reached),
         "at_boundary": bool(state.at_boundary),
     }

@@ -346,9 +346,10 @@ def _colour(hue_shift_deg, saturation, lightness) -> tuple[float, float, float]:
     return hue, float(saturation), float(lightness)
 
 
-def _sliders(values: Mapping[str, float]) -> dict[str, float]:
-    """What the sliders not set show for attribute values: each clipped to the sliders' [0, 1]."""
-    return {name: min(max(float(value), 0.0), 1.0) for name, value in values.items()}
+def shown_sliders(values: Mapping[str, float], targets: Mapping[str, float] | None = None) -> dict[str, float]:
+    """What the sliders show for attribute ``values`` of the solved material: a slider set (in ``targets``)
+    the value it was set to, reached or not; each of the others its attribute, clipped to the sliders' [0, 1]."""
+    return {**{name: min(max(float(value), 0.0), 1.0) for name, value in values.items()}, **(targets or {})}
 
 
 class EditState:
@@ -387,7 +388,7 @@ class EditState:
         self.slide = bool(slide)
         self.lab = self.start.copy()
         self.targets: dict[str, float] = {}
-        self.sliders = _sliders(self.start_attributes())
+        self.sliders = shown_sliders(self.start_attributes())
         self.hue_shift_deg, self.saturation, self.lightness = 0.0, 1.0, 1.0
         self.reached, self.at_boundary = True, False
         self.solved_: EditOutcome | None = None  # the last solve's outcome (before the colour controls)
@@ -413,7 +414,7 @@ class EditState:
         state = cls(space, start, source, hold=hold, slide=slide)
         state.lab = _lab_array(lab, space.basis.n_components, "the edited Lab")
         state.targets = _per_attribute(targets or {}, space.attributes, "targets", 0.0, 1.0)
-        state.sliders = (_sliders(state.attributes(coloured=False)) if sliders is None
+        state.sliders = (shown_sliders(state.attributes(coloured=False)) if sliders is None
                          else _per_attribute(sliders, space.attributes, "sliders", 0.0, 1.0))
         state.set_colour(hue_shift_deg, saturation, lightness)
         state.reached, state.at_boundary = bool(reached), bool(at_boundary)
@@ -434,7 +435,7 @@ class EditState:
         # became the value reached, the other sliders' targets moved with it: releasing the slider that
         # stopped them did not bring them back.) The sliders not set follow the solve.
         self.targets = dict(targets)
-        self.sliders = {**_sliders(outcome.after), **self.targets}
+        self.sliders = shown_sliders(outcome.after, self.targets)
         self.reached, self.at_boundary = outcome.reached, outcome.at_boundary
         self.solved_, self.requested_ = outcome, targets
         return outcome
@@ -464,7 +465,7 @@ class EditState:
                 raise
         self.targets = {}
         self.lab = self.start.copy()
-        self.sliders = _sliders(self.start_attributes())
+        self.sliders = shown_sliders(self.start_attributes())
         self.reached, self.at_boundary = True, False
         self.solved_, self.requested_ = None, {}
         return None
